@@ -60,7 +60,8 @@ KEYS: dict[str, dict[str, Key]] = {
         "stale_after_s": Key((int, float), 0.1, "a sample older than this is stale"),
     },
     "motors": {
-        "interface": Key(str, "virtual", "python-can interface: socketcan on the exoskeleton, virtual in tests"),
+        "interface": Key(str, "virtual", "python-can interface: socketcan on the exoskeleton, exo_unix for the mock "
+                                   "motors, virtual in tests"),
         "channel": Key(str, "exo0", "python-can channel (can0 for socketcan)"),
         "bitrate": Key(int, 1000000, "CAN bit rate"),
         "reply_timeout_s": Key((int, float), 0.005, "a command without a reply after this long counts as missed"),

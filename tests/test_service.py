@@ -27,7 +27,7 @@ def _config(tmp_path, **overrides):
     text = (REPO / "config" / "mock.toml").read_text()
     port = _free_port()
     text = text.replace('listen = ["tcp/127.0.0.1:7447"]', f'listen = ["tcp/127.0.0.1:{port}"]')
-    text = text.replace('channel = "exo-mock"', f'channel = "t{port}"')
+    text = text.replace('channel = "/tmp/exo-stairs-mock-can"', f'channel = "{tmp_path / "can"}"')
     # A brisker gait than the demo's, so that the climb takes seconds, not half a minute.
     text = text.replace("max_joint_speed_rad_s = 3.0\nmax_joint_accel_rad_s2 = 30.0",
                         "max_joint_speed_rad_s = 6.0\nmax_joint_accel_rad_s2 = 200.0")
@@ -138,15 +138,16 @@ def test_camera_unplugged_mid_climb(tmp_path):
 
 def test_imu_babbling_garbage(tmp_path):
     _fault_case(tmp_path, {}, lambda svc: _when_climbing(
-        svc, lambda s: setattr(s.imu_writer, "garbage_from_s", time.monotonic() - s.imu_writer.t0)), "imu")
+        svc, lambda s: s.rig.call("imu", "start_garbage")), "imu")
 
 
 def test_motor_stops_replying(tmp_path):
-    _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, lambda s: s.motor_sim.silence(2)), "no reply")
+    _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, lambda s: s.rig.call("motors", "silence", 2)), "no reply")
 
 
 def test_motor_error_code(tmp_path):
-    _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, lambda s: s.motor_sim.fail(3, 1)), "error code 1")
+    _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, lambda s: s.rig.call("motors", "fail", 3, 1)),
+                "error code 1")
 
 
 def test_bad_config_fails_fast(tmp_path):

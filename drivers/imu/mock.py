@@ -86,6 +86,10 @@ class MockImuWriter:
         self._thread.start()
         return self
 
+    def start_garbage(self) -> None:
+        """Only garbage from now on."""
+        self.garbage_from_s = time.monotonic() - self.t0
+
     def unplug(self) -> None:
         """Close both ends of the pty: the reader sees the device vanish."""
         for fd in (self._master, self._slave):

@@ -84,17 +84,21 @@ class MockMotorBus:
             for m in self.motors.values():
                 m.step(min(now - last, 0.01))
             last = now
-            if msg is not None and not msg.is_error_frame and msg.arbitration_id in self.motors:
-                m = self.motors[msg.arbitration_id]
-                m.handle(bytes(msg.data))
-                self.commands_seen += 1
-                if m.replying:
-                    reply = can.Message(arbitration_id=0, data=m.reply(), is_extended_id=False)
-                    self._pending.append((now + m.reply_delay_s, reply))
-            due = [r for r in self._pending if r[0] <= now]
-            self._pending = [r for r in self._pending if r[0] > now]
-            for _, reply in due:
-                self.bus.send(reply)
+            # Everything queued is answered now: a command cycle is several frames at once.
+            while msg is not None:
+                if not msg.is_error_frame and msg.arbitration_id in self.motors:
+                    m = self.motors[msg.arbitration_id]
+                    m.handle(bytes(msg.data))
+                    self.commands_seen += 1
+                    if m.replying:
+                        reply = can.Message(arbitration_id=0, data=m.reply(), is_extended_id=False)
+                        self._pending.append((now + m.reply_delay_s, reply))
+                msg = self.bus.recv(timeout=0.0)
+            if self._pending:
+                due = [r for r in self._pending if r[0] <= now]
+                self._pending = [r for r in self._pending if r[0] > now]
+                for _, reply in due:
+                    self.bus.send(reply)
 
     def start(self) -> MockMotorBus:
         self._thread = threading.Thread(target=self._run, name="mock-motors", daemon=True)

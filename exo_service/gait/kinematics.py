@@ -40,6 +40,23 @@ class Leg:
         shank = hip_rad - knee_rad
         return knee, knee + self.l2 * np.stack([np.sin(shank), -np.cos(shank)], axis=-1)
 
+    def ik_many(self, foot_rel_hip: np.ndarray) -> np.ndarray:
+        """:meth:`ik` for (M, 2) foot positions at once: (M, 2) [hip, knee] (rad).
+
+        Raises :class:`GaitError` naming the first point out of reach.
+        """
+        rel = np.asarray(foot_rel_hip, float)
+        dx, dz = rel[:, 0], rel[:, 1]
+        r2 = dx * dx + dz * dz
+        r = np.sqrt(r2)
+        bad = ~np.isfinite(r) | (r > self.length + 1e-9) | (r < abs(self.l1 - self.l2) - 1e-9)
+        if bad.any():
+            self.ik(rel[int(np.argmax(bad))])  # raises, with the scalar version's message
+        cos_k = np.clip((r2 - self.l1**2 - self.l2**2) / (2 * self.l1 * self.l2), -1.0, 1.0)
+        knee = np.arccos(cos_k)
+        hip = np.arctan2(dx, -dz) + np.arctan2(self.l2 * np.sin(knee), self.l1 + self.l2 * np.cos(knee))
+        return np.stack([hip, knee], axis=1)
+
     def ik(self, foot_rel_hip) -> tuple[float, float]:
         """Hip and knee angles (rad) putting the foot at ``foot_rel_hip`` (x, z), knee bent backward.
 

@@ -96,8 +96,7 @@ class GaitPlan:
         self.rate_hz = params.rate_hz
         self._dt = 1.0 / params.rate_hz
         self._last = len(t) - 1
-        self._q = q.tolist()
-        self._qd = qd.tolist()
+        self._q = self._qd = None  # Python lists, made on the first query: indexing them beats numpy's
 
     @property
     def duration(self) -> float:
@@ -155,6 +154,8 @@ class GaitPlan:
 
     def query(self, t: float) -> tuple[list[float], list[float]]:
         """Joint positions (rad) and velocities (rad/s), in JOINTS order, at time t (clamped to the plan)."""
+        if self._q is None:
+            self._q, self._qd = self.q.tolist(), self.qd.tolist()
         x = t * self.rate_hz
         if x <= 0.0:
             return self._q[0], [0.0, 0.0, 0.0, 0.0]

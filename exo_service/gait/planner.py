@@ -88,17 +88,6 @@ class _State:
         return _State(self.hip.copy() if hip is None else np.asarray(hip, float), new, label)
 
 
-def _joints(state: _State, leg: Leg) -> np.ndarray:
-    """[left_hip, left_knee, right_hip, right_knee] (rad) for a state, by IK."""
-    out = []
-    for side in ("left", "right"):
-        try:
-            out.extend(leg.ik(state.feet[side] - state.hip))
-        except GaitError as exc:
-            raise GaitError(f"{state.label or 'a state'}: {side} foot {exc}") from None
-    return np.array(out)
-
-
 def _other(side: str) -> str:
     return "left" if side == "right" else "right"
 
@@ -193,8 +182,8 @@ def plan_stairs(spec: StairSpec, params: GaitParams = GaitParams(), lead: str = 
     return GaitPlan.from_phases(phases, params, spec)
 
 
-def _waypoint_states(a: _State, b: _State, leg: str, spec: StairSpec, p: GaitParams, attempt: int) -> list[_State]:
-    """States along a smooth path from a to b that keeps the swing sole clear of the edges.
+def _waypoints(a: _State, b: _State, leg: str, spec: StairSpec, p: GaitParams, attempt: int):
+    """Hip (M, 2) and feet {side: (M, 2)} along a smooth path from a to b that keeps the swing sole clear.
 
     The swing foot rises to a safe height (the highest edge its sole passes over,
     plus the margin and some room, more on each ``attempt``) over the first part
@@ -206,10 +195,12 @@ def _waypoint_states(a: _State, b: _State, leg: str, spec: StairSpec, p: GaitPar
     sigma = np.linspace(0.0, 1.0, 97)
     # The hip starts and stops gently along the path too: leaving a straight leg linearly would make the
     # knee grow as the square root of the path parameter, with an unbounded rate.
-    blend = rest_to_rest(sigma)
+    blend = rest_to_rest(sigma)[:, None]
+    hip = (1 - blend) * a.hip + blend * b.hip
+    feet = {k: np.broadcast_to(v, hip.shape).copy() for k, v in a.feet.items()}
     if leg == "both":
-        return [a] + [a.moved(f"{a.label}~{f:.3f}", hip=(1 - g) * a.hip + g * b.hip)
-                      for f, g in zip(sigma[1:-1], blend[1:-1])] + [b]
+        hip[-1] = b.hip
+        return hip, feet
     fa, fb = a.feet[leg], b.feet[leg]
     lo = min(fa[0], fb[0]) - p.heel_offset_m
     hi = max(fa[0], fb[0]) + p.toe_offset_m
@@ -222,28 +213,34 @@ def _waypoint_states(a: _State, b: _State, leg: str, spec: StairSpec, p: GaitPar
     down = rest_to_rest((sigma - (1.0 - rise)) / rise)
     z = np.where(sigma <= 0.5, fa[1] + (safe - fa[1]) * up, safe + (fb[1] - safe) * down)
     x = fa[0] + (fb[0] - fa[0]) * rest_to_rest((sigma - travel) / (1.0 - 2.0 * travel))
-    out = [a]
+    foot = np.stack([x, z], axis=1)
+    foot[0], foot[-1] = fa, fb
     reach = p.L * (1.0 - 1e-9)
-    for f, g, fx, fz in zip(sigma[1:-1], blend[1:-1], x[1:-1], z[1:-1]):
-        hip = (1 - g) * a.hip + g * b.hip
-        foot = np.array([fx, fz])
-        dx = abs(hip[0] - foot[0])
-        if dx >= reach:
-            raise GaitError(f"the {leg} foot cannot reach {foot.round(3)} from the hip")
-        # Only what cannot be reached is clamped (lowering the hip brings the stance foot nearer).
-        hip[1] = min(hip[1], foot[1] + np.sqrt(reach**2 - dx**2))
-        out.append(a.moved(f"{a.label}~{f:.3f}", hip=hip, **{leg: foot}))
-    out.append(b)
-    return out
+    dx = np.abs(hip[:, 0] - foot[:, 0])
+    if (dx[1:-1] >= reach).any():
+        k = 1 + int(np.argmax(dx[1:-1] >= reach))
+        raise GaitError(f"the {leg} foot cannot reach {foot[k].round(3)} from the hip")
+    # Only what cannot be reached is clamped (lowering the hip brings the stance foot nearer).
+    inner = slice(1, -1)
+    hip[inner, 1] = np.minimum(hip[inner, 1], foot[inner, 1] + np.sqrt(reach**2 - dx[inner] ** 2))
+    hip[0], hip[-1] = a.hip, b.hip
+    feet[leg] = foot
+    return hip, feet
 
 
-def _make_phase(name: str, leg: str, anchor: str, states: list[_State], p: GaitParams) -> Phase:
-    q = np.array([_joints(st, p.leg) for st in states])
-    knots = np.linspace(0.0, 1.0, len(states))
+def _make_phase(name: str, leg: str, anchor: str, a: _State, b: _State, hip: np.ndarray, feet: dict,
+                p: GaitParams) -> Phase:
+    q = np.empty((len(hip), 4))
+    for side, cols in (("left", slice(0, 2)), ("right", slice(2, 4))):
+        try:
+            q[:, cols] = p.leg.ik_many(feet[side] - hip)
+        except GaitError as exc:
+            raise GaitError(f"{a.label or 'a state'}..{b.label}: {side} foot {exc}") from None
+    knots = np.linspace(0.0, 1.0, len(hip))
     phase = Phase(name=name, leg=leg, anchor=anchor, knots=knots, waypoints=q, duration=1.0,
-                  feet_start={k: v.copy() for k, v in states[0].feet.items()},
-                  feet_end={k: v.copy() for k, v in states[-1].feet.items()},
-                  label_start=states[0].label, label_end=states[-1].label)
+                  feet_start={k: v.copy() for k, v in a.feet.items()},
+                  feet_end={k: v.copy() for k, v in b.feet.items()},
+                  label_start=a.label, label_end=b.label)
     # The time law peaks at 15/8 of the mean path speed: the duration that keeps every joint under
     # the limit, and at least phase_time_s.
     rate = float(np.max(np.abs(phase.path(np.linspace(0.0, 1.0, 20 * len(knots)), 1))))
@@ -259,7 +256,7 @@ def _make_phase(name: str, leg: str, anchor: str, states: list[_State], p: GaitP
 def _phase_with_clearance(name, leg, a, b, spec, p, anchor) -> list[Phase]:
     last = None
     for attempt in range(5):
-        phase = _make_phase(name, leg, anchor, _waypoint_states(a, b, leg, spec, p, attempt), p)
+        phase = _make_phase(name, leg, anchor, a, b, *_waypoints(a, b, leg, spec, p, attempt), p)
         if leg == "both":
             return [phase]
         clear = swing_clearance(phase, leg, spec, p)[0]

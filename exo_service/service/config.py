@@ -23,9 +23,12 @@ SERVICE_KEYS: dict[str, dict[str, Key]] = {
         "rt_priority": Key(int, 80, "SCHED_FIFO priority"),
         "loop_cpu": Key(int, -1, "pin the loop to this CPU (-1: no pinning)"),
         "perception_cpu": Key(int, -1, "pin the perception process to this CPU (-1: no pinning)"),
+        "mocks_cpu": Key(int, -1, "pin the mock devices' process to this CPU (-1: no pinning)"),
         "confirm_frames": Key(int, 3, "consecutive agreeing measurements that confirm a staircase"),
         "confirm_tolerance_mm": Key((int, float), 8.0, "how close they must agree (rise and run)"),
         "spin_s": Key((int, float), 0.0004, "the loop spins (instead of sleeping) this long before a deadline"),
+        "keep_cpu_awake": Key(bool, False, "a SCHED_IDLE busy thread keeps the loop's CPU from halting (VMs)"),
+        "move_threads_off_loop_cpu": Key(bool, False, "keep the process's other threads off loop_cpu"),
     },
     "scene": {
         "kind": Key(str, "stairs", "mock scene: stairs, flat, ramp, curb, clutter"),

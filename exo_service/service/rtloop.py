@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
+import threading
 import time
 
 import numpy as np
@@ -31,11 +33,120 @@ def make_realtime(priority: int, cpu: int) -> list[str]:
     return notes
 
 
+def move_other_threads_off(cpu: int) -> str | None:
+    """Keep every other thread of this process (device readers, mocks, zenoh's runtime) off ``cpu``.
+
+    Threads inherit their creator's affinity, so those started before the loop was
+    pinned could still be scheduled onto the loop's CPU and preempt it.
+    """
+    if cpu < 0 or not hasattr(os, "sched_setaffinity"):
+        return None
+    others = set(range(os.cpu_count() or 1)) - {cpu}
+    if not others:
+        return f"CPU {cpu} is the only CPU: the loop shares it"
+    me = threading.get_native_id()
+    moved = 0
+    for tid in os.listdir("/proc/self/task"):
+        if int(tid) == me:
+            continue
+        try:
+            os.sched_setaffinity(int(tid), others)
+            moved += 1
+        except OSError:  # a thread that has exited since the listing
+            pass
+    note = f"{moved} other threads moved off CPU {cpu}"
+    log.info(note)
+    return note
+
+
+def _gil_free_spinner():
+    """spin(deadline_s) busy-waiting on CLOCK_MONOTONIC without holding the GIL, or None where unavailable.
+
+    A Python spin holds the interpreter, so the device and telemetry threads would
+    stall for its whole length; this one lets them run on the other CPUs meanwhile.
+    """
+    if time.get_clock_info("perf_counter").implementation != "clock_gettime(CLOCK_MONOTONIC)":
+        return None
+    try:
+        from numba import njit
+
+        clock_gettime = ctypes.CDLL(None).clock_gettime
+    except (ImportError, OSError, AttributeError):
+        return None
+    clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
+    clock_gettime.restype = ctypes.c_int
+    monotonic = time.CLOCK_MONOTONIC
+
+    # Not cached: the compiled code holds clock_gettime's address, which differs from process to process.
+    @njit(nogil=True)
+    def spin(deadline_s, ts):
+        ptr = ts.ctypes.data
+        while True:
+            clock_gettime(monotonic, ptr)
+            if ts[0] + ts[1] * 1e-9 >= deadline_s:
+                return
+
+    ts = np.zeros(2, dtype=np.int64)
+    spin(0.0, ts)  # compile now, not in the first cycle
+
+    def wait_until(deadline_s: float) -> None:
+        spin(deadline_s, ts)
+
+    return wait_until
+
+
+def _python_spin(deadline_s: float) -> None:
+    while time.perf_counter() < deadline_s:
+        pass
+
+
+class KeepAwake:
+    """A busy thread at SCHED_IDLE on the loop's CPU, so that the CPU never halts between cycles.
+
+    On a virtual machine a halted vCPU takes up to milliseconds to wake for the
+    loop's timer; a busy one is preempted at once, SCHED_IDLE giving way to any
+    other thread. It costs the whole CPU: meant for VMs, not for a battery.
+    ``spin(deadline_s)`` must not hold the GIL (FixedRate.spin_until).
+    """
+
+    def __init__(self, cpu: int, spin):
+        self.cpu, self._spin = cpu, spin
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="keep-awake", daemon=True)
+        self.note = ""
+
+    def start(self) -> str:
+        self._thread.start()
+        self._stop.wait(0.05)
+        return self.note
+
+    def _run(self) -> None:
+        try:
+            os.sched_setaffinity(0, {self.cpu})
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+            self.note = f"CPU {self.cpu} kept awake by a SCHED_IDLE thread"
+        except (OSError, AttributeError) as exc:
+            self.note = f"CPU {self.cpu} not kept awake: {exc}"
+            return
+        finally:
+            log.info(self.note)
+        while not self._stop.is_set():
+            self._spin(time.perf_counter() + 0.05)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+
+
 class FixedRate:
-    """Deadlines t0 + k / rate; sleeps to just before each, then spins to it.
+    """Deadlines t0 + k / rate; sleeps to ``spin_s`` before each, then spins to it.
 
     A cycle that starts past its deadline counts as an overrun; the next deadline
-    stays on the grid (no drift), skipping the slots already missed.
+    stays on the grid (no drift), skipping the slots already missed. With ``spin_s``
+    at or above the period the loop never sleeps: on a virtual machine, waking a
+    halted vCPU from a sleep can take milliseconds, a spin on a CPU of its own
+    microseconds (see also :class:`KeepAwake`). The spin runs without the GIL where
+    numba can compile it.
     """
 
     def __init__(self, rate_hz: float, spin_s: float = 0.0004, keep: int = 200_000):
@@ -47,6 +158,9 @@ class FixedRate:
         self.missed = 0
         self._wakes = np.zeros(keep)
         self._n = 0
+        spinner = _gil_free_spinner()
+        self.gil_free_spin = spinner is not None
+        self.spin_until = spinner or _python_spin
 
     def start(self) -> None:
         self.t0 = time.perf_counter()
@@ -66,8 +180,7 @@ class FixedRate:
         remaining = deadline - time.perf_counter() - self.spin_s
         if remaining > 0:
             time.sleep(remaining)
-        while time.perf_counter() < deadline:
-            pass
+        self.spin_until(deadline)
         woke = time.perf_counter()
         if self._n < len(self._wakes):
             self._wakes[self._n] = woke

@@ -17,7 +17,7 @@ from exo_service.gait.plan import JOINTS
 
 from .notify import Notifier
 from .perception_worker import PerceptionProcess
-from .rtloop import FixedRate, make_realtime
+from .rtloop import FixedRate, KeepAwake, make_realtime, move_other_threads_off
 from .safety import SafetyLayer, SafetyLimits
 from .scene import mock_scene_and_walk
 from .statemachine import Mode, StateMachine
@@ -46,8 +46,8 @@ class ExoService:
         self.sm = StateMachine()
         self.faults: list[dict] = []
         self.telemetry = None
-        self.imu_writer = None
-        self.motor_sim = None
+        self.rig = None  # the mock devices' process, when the config asks for mocks
+        self.imu = self.motors = None
         self.perception: PerceptionProcess | None = None
         self.plan_t0 = 0.0
         self.stairs: dict | None = None
@@ -55,7 +55,7 @@ class ExoService:
         self.frame_to_plan_ms: float | None = None
         self.perception_latency_ms: list[float] = []
         self.last_frame_t = None
-        self._last_cycle = time.monotonic()
+        self._last_cycle: float | None = None  # None until the loop's first cycle
         self._stop = threading.Event()
         self.setpoint = np.zeros(4)
         self.can_errors = 0
@@ -78,22 +78,18 @@ class ExoService:
     def start(self) -> None:
         cfg = self.cfg
         scene, walk = mock_scene_and_walk(cfg)
-        if cfg["imu"]["driver"] == "mock":
-            from drivers.imu.mock import MockImuWriter
-
-            i = cfg["imu"]
-            self.imu_writer = MockImuWriter(walk, i["rate_hz"], i["noise_deg"], i["bit_error_rate"],
-                                            i["garbage_every"], i["unplug_at_s"],
-                                            garbage_from_s=i["garbage_from_s"]).start()
-        self.imu = make_imu(cfg["imu"], self.imu_writer.port if self.imu_writer else None, cfg["source"])
         self.motors, mcfg = make_motors(cfg["motors_raw"], self.can_log, cfg["source"])
         self.kp, self.kd = mcfg["kp"], mcfg["kd"]
+        mock_imu = cfg["imu"] if cfg["imu"]["driver"] == "mock" else None
+        mock_motors = None
         if mcfg["mock"]:
-            from drivers.motors.mock import MockMotor, MockMotorBus
+            mock_motors = {"interface": mcfg["interface"], "channel": mcfg["channel"],
+                           "motors": [(j.motor_id, j.ranges, j.to_motor(0.0)) for j in self.motors.joints.values()]}
+        if mock_imu is not None or mock_motors is not None:
+            from drivers.mockrig import MockRig
 
-            self.motor_sim = MockMotorBus([MockMotor(j.motor_id, j.ranges, position=j.to_motor(0.0))
-                                           for j in self.motors.joints.values()],
-                                          channel=mcfg["channel"], interface=mcfg["interface"]).start()
+            self.rig = MockRig(walk, mock_imu, mock_motors, cfg["service"]["mocks_cpu"]).start()
+        self.imu = make_imu(cfg["imu"], self.rig.imu_port if mock_imu is not None else None, cfg["source"])
         t = cfg["telemetry"]
         if t["enabled"]:
             from .telemetry import Telemetry
@@ -111,9 +107,8 @@ class ExoService:
         self._stop.set()
         for plan in self.step_plans.values():
             plan.close()
-        for closer in (lambda: self.perception and self.perception.stop(), self.motors.close, self.imu.close,
-                       lambda: self.motor_sim and self.motor_sim.stop(),
-                       lambda: self.imu_writer and self.imu_writer.stop(),
+        for closer in (lambda: self.perception and self.perception.stop(), lambda: self.motors and self.motors.close(),
+                       lambda: self.imu and self.imu.close(), lambda: self.rig and self.rig.stop(),
                        lambda: self.telemetry and self.telemetry.close()):
             try:
                 closer()
@@ -130,7 +125,8 @@ class ExoService:
     def _watchdog(self) -> None:
         limit = self.cfg["safety"]["watchdog_s"]
         while not self._stop.wait(limit / 2):
-            if time.monotonic() - self._last_cycle > limit and self.sm.mode is not Mode.HOLD:
+            last = self._last_cycle
+            if last is not None and time.monotonic() - last > limit and self.sm.mode is not Mode.HOLD:
                 self._fault("watchdog", f"control loop silent for over {limit * 1e3:.0f} ms")
                 try:
                     self.motors.write({n: (float(q), 0.0, self.kp, self.kd, 0.0)
@@ -145,19 +141,27 @@ class ExoService:
         rate = s["rate_hz"]
         dt = 1.0 / rate
         duration = duration_s if duration_s is not None else s["duration_s"]
+        loop = FixedRate(rate, s["spin_s"])
+        watchdog = threading.Thread(target=self._watchdog, name="loop-watchdog", daemon=True)
+        watchdog.start()
         notes = make_realtime(s["rt_priority"] if s["realtime"] else 0, s["loop_cpu"])
+        if s["move_threads_off_loop_cpu"]:
+            notes += [n for n in [move_other_threads_off(s["loop_cpu"])] if n]
+        awake = None
+        if s["keep_cpu_awake"] and s["loop_cpu"] >= 0 and loop.gil_free_spin:
+            awake = KeepAwake(s["loop_cpu"], loop.spin_until)
+            notes.append(awake.start())
+        if not loop.gil_free_spin:
+            notes.append("the loop spins holding the GIL (numba's GIL-free spin is unavailable)")
         # Other threads (device readers, mocks, telemetry) give the interpreter back within 100 us.
         sys.setswitchinterval(0.0001)
-        loop = FixedRate(rate, s["spin_s"])
         decim = max(1, cfg["telemetry"]["decimation"])
-        watchdog = threading.Thread(target=self._watchdog, name="loop-watchdog", daemon=True)
         ping_every = max(1, int((self.notifier.watchdog_interval_s() or 0.5) * rate))
         gc.collect()
         gc.freeze()
         gc.disable()
         t_start = time.monotonic()
         loop.start()
-        watchdog.start()
         ready_sent = False
         last_finish = None
         imu_pitch = float("nan")
@@ -275,6 +279,8 @@ class ExoService:
         finally:
             gc.enable()
             self._stop.set()
+            if awake is not None:
+                awake.stop()
         if self.telemetry:
             self.telemetry.push("status", self.status(loop))
         return self.summary(loop, time.monotonic() - t_start, notes)
