@@ -83,4 +83,5 @@ class ReplayCamera(Component):
         seq = self._next
         self._next += 1
         self.health.ok()
-        return Status.good(), DepthFrame(f.depth_mm, f.intrinsics, time.monotonic(), seq, f.points_m)
+        # Stamped when the camera would have delivered it, not when the reader got round to it.
+        return Status.good(), DepthFrame(f.depth_mm, f.intrinsics, self._t_start + self._offset(seq), seq, f.points_m)

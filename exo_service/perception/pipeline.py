@@ -74,6 +74,39 @@ def _region_knn(points: np.ndarray, labels: np.ndarray, k: int, idx: np.ndarray)
     return pts, ridx, groups
 
 
+# Regions smaller than this are denoised each on its own, the others together (see _l0_denoise).
+L0_JOINT_MIN_POINTS = 100
+
+
+def _l0_denoise(pts, normals, ridx, groups, params: l0.L0Params):
+    """L0 normal smoothing and repositioning of the stacked regions: (normals, points, solves).
+
+    No edge joins two regions, so the problem separates. The large regions are
+    solved together (one banded system, less overhead); each small one alone,
+    because a small region whose split variable stays busy would otherwise make
+    every continuation step a solve of the whole cloud (one pair of 40-point
+    regions took a frame from 16 joint solves to 76, and its L0 from 10 to 44 ms).
+    """
+    smoothed, moved = np.empty_like(normals), np.empty_like(pts)
+    sizes = np.bincount(groups)
+    big = sizes >= L0_JOINT_MIN_POINTS
+    sets = [np.flatnonzero(big[groups])] + [np.flatnonzero(groups == g) for g in np.flatnonzero(~big)]
+    solves = 0
+    position = np.empty(len(pts), dtype=np.int64)
+    for sel in sets:
+        if not len(sel):
+            continue
+        position[sel] = np.arange(len(sel))
+        local_ridx = position[ridx[sel]]  # neighbours are always in the same region, so in sel
+        local_groups = np.cumsum(np.r_[0, np.diff(groups[sel]) != 0])
+        src, dst = l0.edges_from_knn(local_ridx)
+        blocks = l0.BandedBlocks(src, dst, local_groups, pts[sel])
+        smoothed[sel], s1 = l0.smooth_normals(normals[sel], pts[sel], src, dst, local_groups, params, blocks)
+        moved[sel], s2 = l0.reposition_points(pts[sel], smoothed[sel], src, dst, local_groups, params, blocks)
+        solves += s1 + s2
+    return smoothed, moved, solves
+
+
 def _rotation(up_hint: np.ndarray, pitch_rad: float | None) -> np.ndarray:
     if pitch_rad is not None:
         return ground_from_optical_pitch(pitch_rad) @ optical_from_cloud(up_hint)
@@ -152,11 +185,7 @@ def measure_cloud(
                     smoothed[sel] = l0.smooth_normals_dense(rnormals[sel], local, params.l0)
                     moved[sel] = l0.reposition_points_dense(pts[sel], smoothed[sel], local, params.l0)
             else:
-                src, dst = l0.edges_from_knn(ridx)
-                blocks = l0.BandedBlocks(src, dst, groups, pts)
-                smoothed, s1 = l0.smooth_normals(rnormals, pts, src, dst, groups, params.l0, blocks)
-                moved, s2 = l0.reposition_points(pts, smoothed, src, dst, groups, params.l0, blocks)
-                solves = s1 + s2
+                smoothed, moved, solves = _l0_denoise(pts, rnormals, ridx, groups, params.l0)
         else:
             moved = pts
         timer.lap("l0")

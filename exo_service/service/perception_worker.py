@@ -9,7 +9,6 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
-import threading
 import time
 
 import numpy as np
@@ -32,7 +31,7 @@ def fuse(history: list[dict], frames: int, tolerance_mm: float) -> dict | None:
     return out
 
 
-def _publish_plan(plan, step: int, results: mp.Queue, segments: list) -> None:
+def _publish_plan(plan, step: int, count: int, results: mp.Queue, segments: list) -> None:
     """The plan's samples into shared memory; the loop maps them without copying or unpickling."""
     from multiprocessing import shared_memory
 
@@ -43,54 +42,74 @@ def _publish_plan(plan, step: int, results: mp.Queue, segments: list) -> None:
     block[:, 1:5] = plan.q
     block[:, 5:9] = plan.qd
     segments.append(shm)
-    results.put({"kind": "plan", "step": step, "shm": shm.name, "n": n, "rate_hz": plan.rate_hz,
+    results.put({"kind": "plan", "step": step, "count": count, "shm": shm.name, "n": n, "rate_hz": plan.rate_hz,
                  "duration": plan.duration, "t_done": time.monotonic(),
                  "phases": [(ph.name, ph.leg, ph.t_start, ph.t_start + ph.duration) for ph in plan.phases]})
 
 
-def plan_steps(stairs: dict, cfg: dict):
-    """One plan per step, nearest first, each from standing to standing on its tread.
-
-    Steps end with the feet together and the legs straight, so consecutive plans
-    join exactly. The first starts at the measured distance to the first edge; each
-    next from the foot's landing point on the tread before.
-    """
-    from exo_service.gait.planner import GaitParams, plan_stairs
-    from exo_service.gait.stairs import StairSpec
+def gait_params(cfg: dict):
+    """The planner's parameters from the gait and safety sections (the tighter speed limit wins)."""
+    from exo_service.gait.planner import GaitParams
 
     g, sf = cfg["gait"], cfg["safety"]
-    params = GaitParams(max_joint_speed_rad_s=min(g["max_joint_speed_rad_s"], sf["max_joint_speed_rad_s"]),
-                        max_joint_accel_rad_s2=g["max_joint_accel_rad_s2"],
-                        clearance_margin_m=g["clearance_mm"] / 1000.0, phase_time_s=g["phase_time_s"],
-                        rate_hz=cfg["service"]["rate_hz"],
-                        hip_limits_rad=tuple(np.deg2rad(sf["hip_limits_deg"])),
-                        knee_limits_rad=tuple(np.deg2rad(sf["knee_limits_deg"])))
-    rise = stairs["riser_height_mm"] / 1000.0
-    run = (stairs["tread_depth_mm"] or 280.0) / 1000.0
-    measured = stairs["steps"]
-    count = cfg["scene"]["steps"] if cfg["camera"]["driver"] == "mock" else max(1, len(measured))
-    edge = stairs["distance_to_first_step_mm"] / 1000.0
-    landing = params.clearance_margin_m + 0.005 + params.heel_offset_m
-    for k in range(count):
-        m = measured[k] if k < len(measured) else {}
-        r = (m.get("rise_mm") or rise * 1000.0) / 1000.0
-        w = (m.get("run_mm") or run * 1000.0) / 1000.0
-        last = k == count - 1
-        yield k + 1, plan_stairs(StairSpec((r,), (None if last else w,), edge, stairs["direction"]), params)
-        edge = w - landing
+    return GaitParams(max_joint_speed_rad_s=min(g["max_joint_speed_rad_s"], sf["max_joint_speed_rad_s"]),
+                      max_joint_accel_rad_s2=g["max_joint_accel_rad_s2"],
+                      clearance_margin_m=g["clearance_mm"] / 1000.0, phase_time_s=g["phase_time_s"],
+                      rate_hz=cfg["service"]["rate_hz"],
+                      hip_limits_rad=tuple(np.deg2rad(sf["hip_limits_deg"])),
+                      knee_limits_rad=tuple(np.deg2rad(sf["knee_limits_deg"])))
 
 
-def _plan_all(stairs: dict, cfg: dict, results: mp.Queue, segments: list) -> None:
+def step_count(confirmed: dict, cfg: dict) -> int:
+    """Steps to climb: those measured at confirmation (the mock scene's own count on the mock camera,
+    whose far steps can fall outside the corridor measured)."""
+    return cfg["scene"]["steps"] if cfg["camera"]["driver"] == "mock" else max(1, len(confirmed["steps"]))
+
+
+def plan_step(step: int, count: int, latest: dict, params):
+    """The plan of ``step`` (1-based) of ``count``: from standing to standing on its tread.
+
+    Step 1 starts at the measured distance to the first edge, with that step's own
+    rise when measured. A later step starts where the previous one left the feet
+    (its landing point on the tread), and takes the rise and run of ``latest``, the
+    newest confirmed measurement: the camera has moved on by then, so which riser
+    its first entry is would be a guess, but the staircase's medians are not.
+    Steps end with the feet together and the legs straight, so consecutive plans join.
+    """
+    from exo_service.gait.planner import plan_stairs
+    from exo_service.gait.stairs import StairSpec
+
+    rise = latest["riser_height_mm"] / 1000.0
+    run = (latest["tread_depth_mm"] or 280.0) / 1000.0
+    if step == 1:
+        first = latest["steps"][0] if latest["steps"] else {}
+        rise = (first.get("rise_mm") or rise * 1000.0) / 1000.0
+        edge = latest["distance_to_first_step_mm"] / 1000.0
+    else:
+        edge = run - (params.clearance_margin_m + 0.005 + params.heel_offset_m)
+    last = step == count
+    return plan_stairs(StairSpec((rise,), (None if last else run,), edge, latest["direction"]), params)
+
+
+def _plan_and_publish(step: int, count: int, latest: dict, params, results: mp.Queue, segments: list) -> bool:
     from exo_service.gait.kinematics import GaitError
 
     try:
-        for step, plan in plan_steps(stairs, cfg):
-            _publish_plan(plan, step, results, segments)
+        _publish_plan(plan_step(step, count, latest, params), step, count, results, segments)
+        return True
     except GaitError as exc:
-        results.put({"kind": "fault", "message": f"gait: plan refused: {exc}"})
+        results.put({"kind": "fault", "message": f"gait: step {step} refused: {exc}"})
+        return False
 
 
-def _worker(cfg: dict, pitch, results: mp.Queue, stop) -> None:
+def _warm_up_planner(params) -> None:
+    """Plan one step and throw it away: the first plan of a process pays for imports and first calls
+    (about 0.4 s), which must not fall on the frame that confirms a staircase."""
+    plan_step(1, 1, {"riser_height_mm": 150.0, "tread_depth_mm": 280.0, "steps": [],
+                     "distance_to_first_step_mm": 350.0, "direction": "ascending"}, params)
+
+
+def _worker(cfg: dict, pitch, want_step, results: mp.Queue, stop) -> None:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     cpu = cfg["service"]["perception_cpu"]
     if cpu >= 0:
@@ -103,6 +122,8 @@ def _worker(cfg: dict, pitch, results: mp.Queue, stop) -> None:
     from exo_service.perception.report import measurement_dict
     from exo_service.service.scene import mock_scene_and_walk
 
+    params = gait_params(cfg)
+    _warm_up_planner(params)
     scene, walk = mock_scene_and_walk(cfg)
     cam = make_camera(cfg["camera"], scene, walk, cfg["source"])
     try:
@@ -113,8 +134,14 @@ def _worker(cfg: dict, pitch, results: mp.Queue, stop) -> None:
         return
     history: list[dict] = []
     segments: list = []
-    planned = False
+    latest = None  # the newest confirmed staircase
+    count = planned = 0
     while not stop.is_set():
+        if latest is not None and planned < min(want_step.value, count):
+            # The loop has started the step before: plan the next from the newest measurement.
+            planned += 1
+            if not _plan_and_publish(planned, count, latest, params, results, segments):
+                count = planned - 1
         status, frame = cam.read()
         if not status.ok:
             results.put({"kind": "fault", "message": status.message})
@@ -138,15 +165,17 @@ def _worker(cfg: dict, pitch, results: mp.Queue, stop) -> None:
         history.append(row)
         history = history[-20:]
         row["confirmed"] = fuse(history, cfg["service"]["confirm_frames"], cfg["service"]["confirm_tolerance_mm"])
+        if row["confirmed"] and (latest is None or row["confirmed"]["direction"] == latest["direction"]):
+            latest = row["confirmed"]
         try:
             results.put_nowait(row)
         except queue.Full:
             pass
-        if row["confirmed"] and not planned:
-            planned = True
-            # Planned on a thread, so that frames keep being measured meanwhile.
-            threading.Thread(target=_plan_all, args=(row["confirmed"], cfg, results, segments),
-                             name="planner", daemon=True).start()
+        if latest is not None and planned == 0:
+            # The first step at once, here: on a thread it would share the interpreter with the next frame.
+            count, planned = step_count(latest, cfg), 1
+            if not _plan_and_publish(1, count, latest, params, results, segments):
+                count = 0
     cam.close()
     stop.wait()
     for shm in segments:
@@ -160,9 +189,11 @@ class PerceptionProcess:
     def __init__(self, cfg: dict):
         ctx = mp.get_context("spawn")
         self.pitch = ctx.Value("d", float("nan"), lock=False)
+        # The loop writes the step it wants planned next (it starts step k: k + 1).
+        self.want_step = ctx.Value("i", 0, lock=False)
         self.results: mp.Queue = ctx.Queue(maxsize=64)
         self._stop = ctx.Event()
-        self.proc = ctx.Process(target=_worker, args=(cfg, self.pitch, self.results, self._stop),
+        self.proc = ctx.Process(target=_worker, args=(cfg, self.pitch, self.want_step, self.results, self._stop),
                                 name="exo-perception", daemon=True)
 
     def start(self) -> None:

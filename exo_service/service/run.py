@@ -115,11 +115,6 @@ class ExoService:
             except Exception as exc:  # noqa: BLE001 - shutting down: keep going
                 log.warning("shutdown: %s", exc)
 
-    def _no_more_steps(self) -> bool:
-        """Off the mocks, the measured steps are all the steps there are to plan."""
-        return self.cfg["camera"]["driver"] != "mock" and self.stairs is not None and \
-            self.steps_climbed >= max(1, len(self.stairs["steps"]))
-
     # -- the loop ---------------------------------------------------------------------------------------
 
     def _watchdog(self) -> None:
@@ -224,6 +219,7 @@ class ExoService:
                     if s["step_trigger"] == "auto" or commanded:
                         self.sm.go(Mode.CLIMBING, "auto" if s["step_trigger"] == "auto" else "command")
                         self.current, self.plan_t0 = self.step_plans[1], now
+                        self.perception.want_step.value = 2
                 if (self.sm.mode is Mode.CLIMBING and self.last_frame_t is not None
                         and now - self.last_frame_t > safety_cfg["camera_timeout_s"]):
                     self._fault("camera", f"no camera frame for {(now - self.last_frame_t) * 1e3:.0f} ms")
@@ -235,11 +231,12 @@ class ExoService:
                         # The step is done: the next one if it is planned, else stand on this tread.
                         self.steps_climbed = self.current.step
                         nxt = self.step_plans.get(self.current.step + 1)
-                        if nxt is not None:
-                            self.current, self.plan_t0 = nxt, now
-                        elif self.steps_climbed >= self.cfg["scene"]["steps"] or self._no_more_steps():
+                        if self.steps_climbed >= self.current.count:
                             self.sm.go(Mode.FINISHED, f"{self.steps_climbed} steps")
                             last_finish = now
+                        elif nxt is not None:
+                            self.current, self.plan_t0 = nxt, now
+                            self.perception.want_step.value = nxt.step + 1
                 elif self.sm.mode is Mode.FINISHED:
                     q = self.current.query(self.current.duration)[0]
                 else:

@@ -18,6 +18,7 @@ class StepPlan:
         self.duration = msg["duration"]
         self.phases = msg["phases"]
         self.step = msg["step"]
+        self.count = msg["count"]  # steps in the climb
         self._last = msg["n"] - 1
 
     def query(self, t: float) -> tuple[np.ndarray, np.ndarray]:
