@@ -170,3 +170,14 @@ def test_plan_query_matches_samples(ascent):
     q_mid, _ = ascent.query(float(ascent.t[5] + 0.001))
     assert np.allclose(q_mid, (ascent.q[5] + ascent.q[6]) / 2)
     assert np.allclose(ascent.query(-1.0)[0], ascent.q[0]) and np.allclose(ascent.query(1e9)[0], ascent.q[-1])
+
+
+def test_vectorised_ik_matches_the_scalar_one_and_names_the_point_out_of_reach():
+    leg = Leg()
+    rng = np.random.default_rng(3)
+    pts = np.stack([rng.uniform(-0.4, 0.4, 200), rng.uniform(-0.95, -0.3, 200)], axis=1)
+    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < leg.length]
+    many = leg.ik_many(pts)
+    assert np.allclose(many, [leg.ik(p) for p in pts], atol=1e-12)
+    with pytest.raises(GaitError, match="out of reach"):
+        leg.ik_many(np.array([[0.0, -0.5], [0.0, -1.2]]))

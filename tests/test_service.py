@@ -205,3 +205,20 @@ def test_command_trigger_needs_commands_enabled(tmp_path):
                                                                        'step_trigger = "command"'))
     with pytest.raises(ConfigError, match="step_trigger: command needs"):
         load_config(bad)
+
+
+def test_step_plans_join_and_later_steps_follow_the_newest_measurement(tmp_path):
+    from exo_service.service.perception_worker import gait_params, plan_step
+
+    cfg, _ = _config(tmp_path)
+    params = gait_params(cfg)
+    first = {"riser_height_mm": 150.0, "tread_depth_mm": 280.0, "direction": "ascending",
+             "distance_to_first_step_mm": 350.0, "steps": [{"rise_mm": 152.0, "run_mm": 281.0}]}
+    one = plan_step(1, 2, first, params)
+    assert one.spec.rises_m[0] == pytest.approx(0.152)
+    newer = dict(first, riser_height_mm=148.0, tread_depth_mm=276.0)
+    two = plan_step(2, 2, newer, params)
+    assert two.spec.rises_m[0] == pytest.approx(0.148)
+    # Both end standing, feet together and legs straight: step 2 starts where step 1 stops, at rest.
+    assert np.allclose(one.q[-1], two.q[0], atol=1e-6)
+    assert np.allclose(one.qd[-1], 0.0, atol=1e-9) and np.allclose(two.qd[0], 0.0, atol=1e-9)

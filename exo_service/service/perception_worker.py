@@ -109,8 +109,12 @@ def _warm_up_planner(params) -> None:
                      "distance_to_first_step_mm": 350.0, "direction": "ascending"}, params)
 
 
+# One BLAS thread in the worker: a second would spin on whichever CPU it finds, the loop's included.
+# Set in the environment it is spawned with, since numpy reads it on import, before _worker runs.
+CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 def _worker(cfg: dict, pitch, want_step, results: mp.Queue, stop) -> None:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     cpu = cfg["service"]["perception_cpu"]
     if cpu >= 0:
         try:
@@ -197,7 +201,16 @@ class PerceptionProcess:
                                 name="exo-perception", daemon=True)
 
     def start(self) -> None:
-        self.proc.start()
+        saved = {k: os.environ.get(k) for k in CHILD_ENV}
+        os.environ.update(CHILD_ENV)
+        try:
+            self.proc.start()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
 
     def poll(self) -> list[dict]:
         out = []

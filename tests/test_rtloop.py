@@ -1,0 +1,67 @@
+"""The fixed-rate loop's pieces: the GIL-free spin, the keep-awake thread, thread placement."""
+
+import os
+import threading
+import time
+
+import pytest
+
+from exo_service.service.rtloop import FixedRate, KeepAwake, move_other_threads_off
+
+
+def test_spin_reaches_its_deadline_without_holding_the_gil():
+    loop = FixedRate(500)
+    assert loop.gil_free_spin
+    counted = []
+
+    def count():
+        n, end = 0, time.perf_counter() + 0.2
+        while time.perf_counter() < end:
+            n += 1
+        counted.append(n)
+
+    worker = threading.Thread(target=count)
+    worker.start()
+    deadline = time.perf_counter() + 0.2
+    loop.spin_until(deadline)
+    assert time.perf_counter() >= deadline
+    worker.join()
+    # Had the spin held the GIL, the other thread could not have run for those 0.2 s at all.
+    assert counted[0] > 10_000
+
+
+def test_loop_keeps_its_grid_and_counts_overruns():
+    loop = FixedRate(1000, spin_s=0.0005)
+    loop.start()
+    for _ in range(20):
+        loop.wait()
+    time.sleep(0.0105)  # a stall of ten periods
+    loop.wait()
+    assert loop.overruns == 1 and loop.missed >= 9
+    # The next deadline is on the original grid, not shifted by the stall.
+    assert (loop.t0 + loop.k * loop.period) - time.perf_counter() <= loop.period
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2, reason="needs 2 CPUs")
+def test_keep_awake_runs_at_sched_idle_and_other_threads_leave_the_loop_cpu():
+    loop = FixedRate(500)
+    before = os.sched_getaffinity(0)
+    helper = threading.Event()
+    t = threading.Thread(target=helper.wait, daemon=True)
+    t.start()
+    awake = KeepAwake(1, loop.spin_until)
+    try:
+        note = awake.start()
+        assert "kept awake" in note, note
+        tid = awake._thread.native_id
+        assert os.sched_getscheduler(tid) == os.SCHED_IDLE and os.sched_getaffinity(tid) == {1}
+        os.sched_setaffinity(0, {1})
+        try:
+            move_other_threads_off(1)
+            assert 1 not in os.sched_getaffinity(t.native_id)
+        finally:
+            os.sched_setaffinity(0, before)
+    finally:
+        awake.stop()
+        helper.set()
+    assert not awake._thread.is_alive()
