@@ -24,6 +24,16 @@ from exo_service.service.run import ExoService
 REPO = Path(__file__).resolve().parents[1]
 
 
+def steal_ticks() -> dict[str, int]:
+    """Per CPU, the time the hypervisor ran something else while this vCPU wanted to run (USER_HZ ticks)."""
+    out = {}
+    for line in Path("/proc/stat").read_text().splitlines():
+        f = line.split()
+        if f[0].startswith("cpu") and f[0] != "cpu" and len(f) > 8:
+            out[f[0]] = int(f[8])
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=60.0)
@@ -47,7 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     svc = ExoService(cfg)
     try:
         svc.start()
+        steal0 = steal_ticks()
         s = svc.run(args.seconds)
+        steal = {k: (v - steal0.get(k, 0)) * 10 for k, v in steal_ticks().items()}  # ms at USER_HZ 100
     finally:
         svc.stop()
     lat = np.array(svc.perception_latency_ms)
@@ -58,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     result["perception_latency_ms_p50"] = float(np.median(lat)) if len(lat) else None
     result["perception_latency_ms_p99"] = float(np.percentile(lat, 99)) if len(lat) else None
     result["realtime"] = s["realtime"]
+    result["steal_ms"] = steal
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=1, default=float))
     print(f"## Service: {args.seconds:.0f} s at 500 Hz, perception on a 30 fps camera\n")
@@ -69,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nperception latency p50 {result['perception_latency_ms_p50']:.1f} ms, p99 "
           f"{result['perception_latency_ms_p99']:.1f} ms; {result['state']}, {result['steps_climbed']} steps; "
           f"{'; '.join(s['realtime'])}")
+    print(f"time stolen by the hypervisor during the run (ms): {steal}")
     return 0
 
 
