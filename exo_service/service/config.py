@@ -23,6 +23,7 @@ SERVICE_KEYS: dict[str, dict[str, Key]] = {
         "rt_priority": Key(int, 80, "SCHED_FIFO priority"),
         "loop_cpu": Key(int, -1, "pin the loop to this CPU (-1: no pinning)"),
         "perception_cpu": Key(int, -1, "pin the perception process to this CPU (-1: no pinning)"),
+        "perception_nice": Key(int, 5, "nice increment of the perception process (0..19)"),
         "mocks_cpu": Key(int, -1, "pin the mock devices' process to this CPU (-1: no pinning)"),
         "confirm_frames": Key(int, 3, "consecutive agreeing measurements that confirm a staircase"),
         "confirm_tolerance_mm": Key((int, float), 8.0, "how close they must agree (rise and run)"),
@@ -101,6 +102,8 @@ def load_config(path: str | Path) -> dict[str, Any]:
     if s["step_trigger"] == "command" and not (cfg["telemetry"]["enabled"] and cfg["telemetry"]["commands"]):
         raise ConfigError("service.step_trigger", "command needs telemetry.enabled and telemetry.commands = true",
                           src)
+    if not 0 <= s["perception_nice"] <= 19:
+        raise ConfigError("service.perception_nice", f"must be 0..19, got {s['perception_nice']}", src)
     if not 50 <= s["rate_hz"] <= 2000:
         raise ConfigError("service.rate_hz", f"must be 50..2000, got {s['rate_hz']}", src)
     for key in ("hip_limits_deg", "knee_limits_deg"):

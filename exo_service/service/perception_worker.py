@@ -115,6 +115,8 @@ CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREA
 
 
 def _worker(cfg: dict, pitch, want_step, results: mp.Queue, stop) -> None:
+    # Measuring is best effort; the loop's helpers and the devices (mocks included) come first.
+    os.nice(cfg["service"]["perception_nice"])
     cpu = cfg["service"]["perception_cpu"]
     if cpu >= 0:
         try:
