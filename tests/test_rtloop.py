@@ -1,4 +1,4 @@
-"""The fixed-rate loop's pieces: the GIL-free spin, the keep-awake thread, thread placement."""
+"""The fixed-rate loop's pieces: the GIL-free spin and the keep-awake thread."""
 
 import os
 import threading
@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from exo_service.service.rtloop import FixedRate, KeepAwake, move_other_threads_off
+from exo_service.service.rtloop import FixedRate, KeepAwake
 
 
 def test_spin_reaches_its_deadline_without_holding_the_gil():
@@ -43,25 +43,14 @@ def test_loop_keeps_its_grid_and_counts_overruns():
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2, reason="needs 2 CPUs")
-def test_keep_awake_runs_at_sched_idle_and_other_threads_leave_the_loop_cpu():
+def test_keep_awake_runs_at_sched_idle_on_the_loop_cpu():
     loop = FixedRate(500)
-    before = os.sched_getaffinity(0)
-    helper = threading.Event()
-    t = threading.Thread(target=helper.wait, daemon=True)
-    t.start()
     awake = KeepAwake(1, loop.spin_until)
     try:
         note = awake.start()
         assert "kept awake" in note, note
         tid = awake._thread.native_id
         assert os.sched_getscheduler(tid) == os.SCHED_IDLE and os.sched_getaffinity(tid) == {1}
-        os.sched_setaffinity(0, {1})
-        try:
-            move_other_threads_off(1)
-            assert 1 not in os.sched_getaffinity(t.native_id)
-        finally:
-            os.sched_setaffinity(0, before)
     finally:
         awake.stop()
-        helper.set()
     assert not awake._thread.is_alive()

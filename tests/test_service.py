@@ -222,3 +222,10 @@ def test_step_plans_join_and_later_steps_follow_the_newest_measurement(tmp_path)
     # Both end standing, feet together and legs straight: step 2 starts where step 1 stops, at rest.
     assert np.allclose(one.q[-1], two.q[0], atol=1e-6)
     assert np.allclose(one.qd[-1], 0.0, atol=1e-3) and np.allclose(two.qd[0], 0.0, atol=1e-3)
+
+
+def test_keep_awake_needs_a_loop_cpu(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((REPO / "config" / "mock.toml").read_text().replace("loop_cpu = 1", "loop_cpu = -1"))
+    with pytest.raises(ConfigError, match="service.keep_cpu_awake: needs service.loop_cpu"):
+        load_config(bad)

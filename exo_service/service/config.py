@@ -29,7 +29,6 @@ SERVICE_KEYS: dict[str, dict[str, Key]] = {
         "confirm_tolerance_mm": Key((int, float), 8.0, "how close they must agree (rise and run)"),
         "spin_s": Key((int, float), 0.0004, "the loop spins (instead of sleeping) this long before a deadline"),
         "keep_cpu_awake": Key(bool, False, "a SCHED_IDLE busy thread keeps the loop's CPU from halting (VMs)"),
-        "move_threads_off_loop_cpu": Key(bool, False, "keep the process's other threads off loop_cpu"),
     },
     "scene": {
         "kind": Key(str, "stairs", "mock scene: stairs, flat, ramp, curb, clutter"),
@@ -102,6 +101,8 @@ def load_config(path: str | Path) -> dict[str, Any]:
     if s["step_trigger"] == "command" and not (cfg["telemetry"]["enabled"] and cfg["telemetry"]["commands"]):
         raise ConfigError("service.step_trigger", "command needs telemetry.enabled and telemetry.commands = true",
                           src)
+    if s["keep_cpu_awake"] and s["loop_cpu"] < 0:
+        raise ConfigError("service.keep_cpu_awake", "needs service.loop_cpu: the CPU to keep awake", src)
     if not 0 <= s["perception_nice"] <= 19:
         raise ConfigError("service.perception_nice", f"must be 0..19, got {s['perception_nice']}", src)
     if not 50 <= s["rate_hz"] <= 2000:

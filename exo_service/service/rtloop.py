@@ -33,32 +33,6 @@ def make_realtime(priority: int, cpu: int) -> list[str]:
     return notes
 
 
-def move_other_threads_off(cpu: int) -> str | None:
-    """Keep every other thread of this process (device readers, mocks, zenoh's runtime) off ``cpu``.
-
-    Threads inherit their creator's affinity, so those started before the loop was
-    pinned could still be scheduled onto the loop's CPU and preempt it.
-    """
-    if cpu < 0 or not hasattr(os, "sched_setaffinity"):
-        return None
-    others = set(range(os.cpu_count() or 1)) - {cpu}
-    if not others:
-        return f"CPU {cpu} is the only CPU: the loop shares it"
-    me = threading.get_native_id()
-    moved = 0
-    for tid in os.listdir("/proc/self/task"):
-        if int(tid) == me:
-            continue
-        try:
-            os.sched_setaffinity(int(tid), others)
-            moved += 1
-        except OSError:  # a thread that has exited since the listing
-            pass
-    note = f"{moved} other threads moved off CPU {cpu}"
-    log.info(note)
-    return note
-
-
 def _gil_free_spinner():
     """spin(deadline_s) busy-waiting on CLOCK_MONOTONIC without holding the GIL, or None where unavailable.
 
@@ -112,12 +86,14 @@ class KeepAwake:
     def __init__(self, cpu: int, spin):
         self.cpu, self._spin = cpu, spin
         self._stop = threading.Event()
+        self._placed = threading.Event()  # set once the thread has (or has failed to) set its CPU and policy
         self._thread = threading.Thread(target=self._run, name="keep-awake", daemon=True)
         self.note = ""
 
     def start(self) -> str:
+        """Start the thread; the note says whether it runs as meant."""
         self._thread.start()
-        self._stop.wait(0.05)
+        self._placed.wait()
         return self.note
 
     def _run(self) -> None:
@@ -130,6 +106,7 @@ class KeepAwake:
             return
         finally:
             log.info(self.note)
+            self._placed.set()
         while not self._stop.is_set():
             self._spin(time.perf_counter() + 0.05)
 
@@ -142,11 +119,8 @@ class FixedRate:
     """Deadlines t0 + k / rate; sleeps to ``spin_s`` before each, then spins to it.
 
     A cycle that starts past its deadline counts as an overrun; the next deadline
-    stays on the grid (no drift), skipping the slots already missed. With ``spin_s``
-    at or above the period the loop never sleeps: on a virtual machine, waking a
-    halted vCPU from a sleep can take milliseconds, a spin on a CPU of its own
-    microseconds (see also :class:`KeepAwake`). The spin runs without the GIL where
-    numba can compile it.
+    stays on the grid (no drift), skipping the slots already missed. The spin runs
+    without the GIL where numba can compile it (:attr:`gil_free_spin`).
     """
 
     def __init__(self, rate_hz: float, spin_s: float = 0.0004, keep: int = 200_000):

@@ -17,7 +17,7 @@ from exo_service.gait.plan import JOINTS
 
 from .notify import Notifier
 from .perception_worker import PerceptionProcess
-from .rtloop import FixedRate, KeepAwake, make_realtime, move_other_threads_off
+from .rtloop import FixedRate, KeepAwake, make_realtime
 from .safety import SafetyLayer, SafetyLimits
 from .scene import mock_scene_and_walk
 from .statemachine import Mode, StateMachine
@@ -140,14 +140,15 @@ class ExoService:
         watchdog = threading.Thread(target=self._watchdog, name="loop-watchdog", daemon=True)
         watchdog.start()
         notes = make_realtime(s["rt_priority"] if s["realtime"] else 0, s["loop_cpu"])
-        if s["move_threads_off_loop_cpu"]:
-            notes += [n for n in [move_other_threads_off(s["loop_cpu"])] if n]
         awake = None
-        if s["keep_cpu_awake"] and s["loop_cpu"] >= 0 and loop.gil_free_spin:
-            awake = KeepAwake(s["loop_cpu"], loop.spin_until)
-            notes.append(awake.start())
         if not loop.gil_free_spin:
             notes.append("the loop spins holding the GIL (numba's GIL-free spin is unavailable)")
+        if s["keep_cpu_awake"]:
+            if loop.gil_free_spin:
+                awake = KeepAwake(s["loop_cpu"], loop.spin_until)
+                notes.append(awake.start())
+            else:
+                notes.append(f"CPU {s['loop_cpu']} not kept awake: a spin holding the GIL would stall the loop")
         # Other threads (device readers, mocks, telemetry) give the interpreter back within 100 us.
         sys.setswitchinterval(0.0001)
         decim = max(1, cfg["telemetry"]["decimation"])
