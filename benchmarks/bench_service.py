@@ -2,7 +2,7 @@
 
 The frames are rendered before the run and replayed at 30 fps (the replay driver):
 rendering them live would take most of a core by itself. The motors and the IMU
-are the mocks of config/mock.toml.
+are the mocks of config/mock.toml; the loop's CPU is kept awake (rtloop.KeepAwake).
 """
 
 from __future__ import annotations
@@ -54,6 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     cfg_path = tmp / "bench.toml"
     cfg_path.write_text(text)
     cfg = load_config(cfg_path)
+    # With a replayed camera, keeping the loop's CPU awake did not add to the time stolen from CPU 0
+    # (30 ms in 30 s either way); config/mock.toml says why the demo, rendering live, does without.
+    cfg["service"]["keep_cpu_awake"] = True
     svc = ExoService(cfg)
     try:
         svc.start()

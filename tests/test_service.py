@@ -226,6 +226,8 @@ def test_step_plans_join_and_later_steps_follow_the_newest_measurement(tmp_path)
 
 def test_keep_awake_needs_a_loop_cpu(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text((REPO / "config" / "mock.toml").read_text().replace("loop_cpu = 1", "loop_cpu = -1"))
+    text = (REPO / "config" / "mock.toml").read_text().replace("loop_cpu = 1", "loop_cpu = -1")
+    bad.write_text(text.replace("[service]\n", "[service]\nkeep_cpu_awake = true\n", 1).replace(
+        "keep_cpu_awake = false\n", ""))
     with pytest.raises(ConfigError, match="service.keep_cpu_awake: needs service.loop_cpu"):
         load_config(bad)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import math
 import os
 import threading
 import time
@@ -34,10 +35,11 @@ def make_realtime(priority: int, cpu: int) -> list[str]:
 
 
 def _gil_free_spinner():
-    """spin(deadline_s) busy-waiting on CLOCK_MONOTONIC without holding the GIL, or None where unavailable.
+    """wait_until(deadline_s, stop=None) busy-waiting on CLOCK_MONOTONIC without the GIL, or None where unavailable.
 
-    A Python spin holds the interpreter, so the device and telemetry threads would
-    stall for its whole length; this one lets them run on the other CPUs meanwhile.
+    It returns at the deadline, or once another thread sets ``stop[0]`` (an int64
+    array). A Python spin holds the interpreter, so the device and telemetry threads
+    would stall for its whole length; this one lets them run on the other CPUs meanwhile.
     """
     if time.get_clock_info("perf_counter").implementation != "clock_gettime(CLOCK_MONOTONIC)":
         return None
@@ -52,24 +54,27 @@ def _gil_free_spinner():
     monotonic = time.CLOCK_MONOTONIC
 
     # Not cached: the compiled code holds clock_gettime's address, which differs from process to process.
+    # stop[0] is read again on every turn: the opaque clock_gettime call may, for all the compiler knows,
+    # have written it.
     @njit(nogil=True)
-    def spin(deadline_s, ts):
+    def spin(deadline_s, ts, stop):
         ptr = ts.ctypes.data
-        while True:
+        while stop[0] == 0:
             clock_gettime(monotonic, ptr)
             if ts[0] + ts[1] * 1e-9 >= deadline_s:
                 return
 
-    ts = np.zeros(2, dtype=np.int64)
-    spin(0.0, ts)  # compile now, not in the first cycle
+    never = np.zeros(1, dtype=np.int64)
+    spin(0.0, np.zeros(2, dtype=np.int64), never)  # compile now, not in the first cycle
 
-    def wait_until(deadline_s: float) -> None:
-        spin(deadline_s, ts)
+    def wait_until(deadline_s: float, stop: np.ndarray | None = None) -> None:
+        # Each caller its own timespec: the loop and KeepAwake spin at the same time.
+        spin(deadline_s, np.zeros(2, dtype=np.int64), never if stop is None else stop)
 
     return wait_until
 
 
-def _python_spin(deadline_s: float) -> None:
+def _python_spin(deadline_s: float, stop=None) -> None:
     while time.perf_counter() < deadline_s:
         pass
 
@@ -80,12 +85,14 @@ class KeepAwake:
     On a virtual machine a halted vCPU takes up to milliseconds to wake for the
     loop's timer; a busy one is preempted at once, SCHED_IDLE giving way to any
     other thread. It costs the whole CPU: meant for VMs, not for a battery.
-    ``spin(deadline_s)`` must not hold the GIL (FixedRate.spin_until).
+    ``spin`` is FixedRate.spin_until (GIL-free): the thread spins in one call until
+    stopped, and never holds the GIL meanwhile. Holding it at SCHED_IDLE, behind
+    every other thread on the CPU, would stall the loop waiting for it.
     """
 
     def __init__(self, cpu: int, spin):
         self.cpu, self._spin = cpu, spin
-        self._stop = threading.Event()
+        self._stop = np.zeros(1, dtype=np.int64)
         self._placed = threading.Event()  # set once the thread has (or has failed to) set its CPU and policy
         self._thread = threading.Thread(target=self._run, name="keep-awake", daemon=True)
         self.note = ""
@@ -107,11 +114,10 @@ class KeepAwake:
         finally:
             log.info(self.note)
             self._placed.set()
-        while not self._stop.is_set():
-            self._spin(time.perf_counter() + 0.05)
+        self._spin(math.inf, self._stop)
 
     def stop(self) -> None:
-        self._stop.set()
+        self._stop[0] = 1
         self._thread.join(timeout=1.0)
 
 
