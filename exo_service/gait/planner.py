@@ -138,15 +138,22 @@ def _descent_states(x0: float, z0: float, x1: float, rise: float, lead: str, p: 
     return [d0, d1, d2, d3, d4, d5]
 
 
-def _landing_x(edge_x: float, next_edge_x: float | None, p: GaitParams, step: int) -> float:
-    """Foot point on a tread: heel the clearance margin (and 5 mm) past the edge, toe as far from the next.
+def landing_offset_m(p: GaitParams) -> float:
+    """How far past a tread's edge the foot point lands: the heel the clearance margin and 5 mm beyond it.
 
-    The 5 mm allow for the path between way-points straying by millimetres; a foot
-    that cannot keep the margin at both ends of its tread is refused, since it
-    would have to lift off or land within the margin of an edge.
+    The 5 mm allow for the path between way-points straying by millimetres.
+    """
+    return p.clearance_margin_m + 0.005 + p.heel_offset_m
+
+
+def _landing_x(edge_x: float, next_edge_x: float | None, p: GaitParams, step: int) -> float:
+    """Foot point on a tread (:func:`landing_offset_m` past the edge), toe as far from the next edge.
+
+    A foot that cannot keep the margin at both ends of its tread is refused, since
+    it would have to lift off or land within the margin of an edge.
     """
     room = p.clearance_margin_m + 0.005
-    x = edge_x + room + p.heel_offset_m
+    x = edge_x + landing_offset_m(p)
     if next_edge_x is not None and x + p.toe_offset_m > next_edge_x - room:
         raise GaitError(f"step {step}: tread of {(next_edge_x - edge_x) * 1e3:.0f} mm is too short for a "
                         f"{p.foot_length_m * 1e3:.0f} mm foot with {p.clearance_margin_m * 1e3:.0f} mm from "

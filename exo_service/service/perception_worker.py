@@ -76,7 +76,7 @@ def plan_step(step: int, count: int, latest: dict, params):
     its first entry is would be a guess, but the staircase's medians are not.
     Steps end with the feet together and the legs straight, so consecutive plans join.
     """
-    from exo_service.gait.planner import plan_stairs
+    from exo_service.gait.planner import landing_offset_m, plan_stairs
     from exo_service.gait.stairs import StairSpec
 
     rise = latest["riser_height_mm"] / 1000.0
@@ -86,7 +86,7 @@ def plan_step(step: int, count: int, latest: dict, params):
         rise = (first.get("rise_mm") or rise * 1000.0) / 1000.0
         edge = latest["distance_to_first_step_mm"] / 1000.0
     else:
-        edge = run - (params.clearance_margin_m + 0.005 + params.heel_offset_m)
+        edge = run - landing_offset_m(params)
     last = step == count
     return plan_stairs(StairSpec((rise,), (None if last else run,), edge, latest["direction"]), params)
 
@@ -143,8 +143,11 @@ def _worker(cfg: dict, pitch, want_step, results: mp.Queue, stop) -> None:
     latest = None  # the newest confirmed staircase
     count = planned = 0
     while not stop.is_set():
-        if latest is not None and planned < min(want_step.value, count):
-            # The loop has started the step before: plan the next from the newest measurement.
+        if latest is not None and planned == 0:
+            count = step_count(latest, cfg)
+        # Step 1 as soon as the stairs are confirmed, here rather than on a thread sharing the interpreter
+        # with the next frame; step k + 1 once the loop has started step k, from the newest measurement.
+        if latest is not None and planned < min(max(want_step.value, 1), count):
             planned += 1
             if not _plan_and_publish(planned, count, latest, params, results, segments):
                 count = planned - 1
@@ -177,11 +180,6 @@ def _worker(cfg: dict, pitch, want_step, results: mp.Queue, stop) -> None:
             results.put_nowait(row)
         except queue.Full:
             pass
-        if latest is not None and planned == 0:
-            # The first step at once, here: on a thread it would share the interpreter with the next frame.
-            count, planned = step_count(latest, cfg), 1
-            if not _plan_and_publish(1, count, latest, params, results, segments):
-                count = 0
     cam.close()
     stop.wait()
     for shm in segments:
