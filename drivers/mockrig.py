@@ -12,6 +12,7 @@ import multiprocessing as mp
 import os
 
 from .lifecycle import DriverError
+from .spawn import start_process
 
 # Interfaces that carry frames between processes; python-can's virtual bus does not.
 SHARED_INTERFACES = ("exo_unix", "socketcan")
@@ -70,11 +71,17 @@ class MockRig:
         self.imu_port: str | None = None
 
     def start(self, timeout_s: float = 30.0) -> MockRig:
-        self._proc.start()
-        if not self._conn.poll(timeout_s):
+        start_process(self._proc)
+        try:
+            if not self._conn.poll(timeout_s):
+                self.stop()
+                raise DriverError(f"mock devices: not ready after {timeout_s:.0f} s")
+            kind, value = self._conn.recv()
+        except EOFError:
+            self._proc.join(timeout=1.0)
             self.stop()
-            raise DriverError(f"mock devices: not ready after {timeout_s:.0f} s")
-        kind, value = self._conn.recv()
+            raise DriverError(f"mock devices: their process exited before it was ready "
+                              f"(exit code {self._proc.exitcode})") from None
         if kind != "ready":
             self.stop()
             raise DriverError(value)

@@ -88,3 +88,32 @@ def test_mock_rig_serves_calls_and_names_bad_ones(tmp_path):
 def test_mock_motors_need_a_bus_that_spans_processes():
     with pytest.raises(DriverError, match="use exo_unix"):
         MockRig(ScriptedWalk(), None, {"interface": "virtual", "channel": "x", "motors": []})
+
+
+def _exit_at_once(conn, *args):
+    conn.close()
+
+
+def test_a_rig_process_that_dies_at_start_is_a_clear_error(monkeypatch):
+    import drivers.mockrig as mockrig
+
+    monkeypatch.setattr(mockrig, "_rig_main", _exit_at_once)
+    with pytest.raises(DriverError, match="exited before it was ready"):
+        MockRig(ScriptedWalk()).start()
+
+
+def test_spawned_children_get_one_blas_thread_and_the_parent_keeps_its_environment(monkeypatch):
+    from drivers.spawn import start_process
+
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_report_env, args=(child,))
+    start_process(proc)
+    assert parent.recv() == "1"
+    proc.join(10)
+    assert "OPENBLAS_NUM_THREADS" not in os.environ
+
+
+def _report_env(conn):
+    conn.send(os.environ.get("OPENBLAS_NUM_THREADS"))

@@ -13,6 +13,8 @@ import time
 
 import numpy as np
 
+from drivers.spawn import start_process
+
 
 def fuse(history: list[dict], frames: int, tolerance_mm: float) -> dict | None:
     """The staircase once the last ``frames`` detections agree within ``tolerance_mm``, else None."""
@@ -109,11 +111,6 @@ def _warm_up_planner(params) -> None:
                      "distance_to_first_step_mm": 350.0, "direction": "ascending"}, params)
 
 
-# One BLAS thread in the worker: a second would spin on whichever CPU it finds, the loop's included.
-# Set in the environment it is spawned with, since numpy reads it on import, before _worker runs.
-CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
 def _worker(cfg: dict, pitch, want_step, results: mp.Queue, stop) -> None:
     # Measuring is best effort; the loop's helpers and the devices (mocks included) come first.
     os.nice(cfg["service"]["perception_nice"])
@@ -201,16 +198,7 @@ class PerceptionProcess:
                                 name="exo-perception", daemon=True)
 
     def start(self) -> None:
-        saved = {k: os.environ.get(k) for k in CHILD_ENV}
-        os.environ.update(CHILD_ENV)
-        try:
-            self.proc.start()
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+        start_process(self.proc)
 
     def poll(self) -> list[dict]:
         out = []

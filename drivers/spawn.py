@@ -1,0 +1,23 @@
+"""Starting a helper process with one BLAS thread."""
+
+from __future__ import annotations
+
+import os
+
+# A second BLAS thread would spin on whichever CPU it finds, the control loop's included. Set in the
+# environment the child is spawned with, since numpy reads it on import, before the child's code runs.
+CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def start_process(proc) -> None:
+    """``proc.start()`` (a spawned multiprocessing Process) with :data:`CHILD_ENV`; os.environ is left as it was."""
+    saved = {k: os.environ.get(k) for k in CHILD_ENV}
+    os.environ.update(CHILD_ENV)
+    try:
+        proc.start()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
