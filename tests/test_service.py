@@ -150,6 +150,12 @@ def test_motor_error_code(tmp_path):
                 "error code 1")
 
 
+def test_a_non_finite_setpoint_is_held_and_reported(tmp_path):
+    # A plan gone bad (here, overwritten in its shared memory): the safety layer holds, the service faults.
+    _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, lambda s: s.current.q.__setitem__(
+        slice(None), np.nan)), "non-finite setpoint")
+
+
 def test_bad_config_fails_fast(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text((REPO / "config" / "mock.toml").read_text().replace("rate_hz = 500", "rate_hz = \"fast\""))

@@ -243,6 +243,9 @@ class ExoService:
                 else:
                     q = self.setpoint
                 safe_q, safe_v = self.safety.filter(np.asarray(q, float), dt)
+                if self.safety.holding and self.sm.mode is not Mode.HOLD:
+                    # The layer refused a setpoint (a non-finite one): a fault like any other, published.
+                    self._fault("safety", self.safety.faults[-1])
                 self.setpoint = q
                 st_w = self.motors.write({n: (float(safe_q[k]), float(safe_v[k]), self.kp, self.kd, 0.0)
                                           for k, n in enumerate(JOINTS)})
