@@ -9,16 +9,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 import tempfile
 from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
 
 import numpy as np
 
 from exo_service.perception.inputs import save_depth_png
 from exo_service.perception.synthetic import Pose, Scene, render
-from exo_service.service.config import load_config
+from exo_service.service.config import ConfigError, validate_config
 from exo_service.service.run import ExoService
 
 REPO = Path(__file__).resolve().parents[1]
@@ -39,6 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--frames", type=int, default=30, help="distinct frames (noise seeds) to cycle")
     ap.add_argument("--out", default="out/bench_service.json")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override a config key (a TOML value), e.g. service.perception_cpu=1")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp())
     files = []
@@ -47,16 +53,22 @@ def main(argv: list[str] | None = None) -> int:
                        seed=i)
         save_depth_png(tmp / f"f{i:03d}.png", frame.depth_m, frame.intrinsics)
         files.append(str(tmp / f"f{i:03d}.png"))
-    text = (REPO / "config" / "mock.toml").read_text()
-    text = text.replace('[camera]\ndriver = "mock"\nfps = 15',
-                        f'[camera]\ndriver = "replay"\nfps = 30\nloop = true\nfiles = {json.dumps(files)}')
-    text = re.sub(r'listen = \["tcp/127.0.0.1:\d+"\]', 'listen = ["tcp/127.0.0.1:17449"]', text)
-    cfg_path = tmp / "bench.toml"
-    cfg_path.write_text(text)
-    cfg = load_config(cfg_path)
+    raw = tomllib.loads((REPO / "config" / "mock.toml").read_text())
+    raw["camera"] = {"driver": "replay", "fps": 30, "loop": True, "files": files}
+    raw["telemetry"]["listen"] = ["tcp/127.0.0.1:17449"]
     # With a replayed camera, keeping the loop's CPU awake did not add to the time stolen from CPU 0
     # (30 ms in 30 s either way); config/mock.toml says why the demo, rendering live, does without.
-    cfg["service"]["keep_cpu_awake"] = True
+    raw["service"]["keep_cpu_awake"] = True
+    for item in args.set:
+        key, _, value = item.partition("=")
+        section, _, name = key.partition(".")
+        if not name or not value:
+            ap.error(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        raw.setdefault(section, {})[name] = tomllib.loads(f"v = {value}")["v"]
+    try:
+        cfg = validate_config(raw, "config/mock.toml with the bench's changes")
+    except ConfigError as exc:
+        ap.error(str(exc))
     svc = ExoService(cfg)
     try:
         svc.start()

@@ -67,3 +67,24 @@ def test_two_planes_at_a_corner_are_two_regions(rng):
     labels = grow_regions(pts, normals, dist, idx, curvature=curv, max_curvature=0.05)
     assert labels.max() == 1
     assert len(set(labels[: len(floor)][labels[: len(floor)] >= 0])) == 1
+
+
+def test_depth_blocks_are_medians_of_their_valid_pixels(rng):
+    from exo_service.perception.depth import Intrinsics, depth_to_points
+
+    for stride in (1, 2, 3, 4, 5, 6, 8):
+        depth = rng.normal(1.5, 0.1, (8 * stride, 5 * stride))
+        depth[rng.random(depth.shape) < 0.3] = 0.0
+        depth[rng.random(depth.shape) < 0.05] = np.nan
+        if stride % 2:
+            depth = np.round(depth, 1)  # ties
+        intr = Intrinsics(100.0, 100.0, 10.0, 10.0, depth.shape[1], depth.shape[0])
+        blocks = depth.reshape(8, stride, 5, stride).swapaxes(1, 2).reshape(8, 5, -1)
+        want = []
+        for row in blocks:
+            for vals in row:
+                vals = vals[np.isfinite(vals) & (vals > 0)]
+                if len(vals) and 2 * len(vals) >= stride * stride:
+                    want.append(np.median(vals))
+        got = depth_to_points(depth, intr, stride=stride)[:, 2]
+        assert np.allclose(got, want, rtol=0, atol=1e-12), stride

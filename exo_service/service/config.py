@@ -77,6 +77,11 @@ def load_config(path: str | Path) -> dict[str, Any]:
         raise ConfigError("(file)", "no such file", src) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("(syntax)", str(exc), src) from None
+    return validate_config(raw, src)
+
+
+def validate_config(raw: dict[str, Any], src: str) -> dict[str, Any]:
+    """The validated configuration of parsed TOML ``raw`` (defaults filled in); ``src`` names it in errors."""
     known = set(SERVICE_KEYS) | {"camera", "imu", "motors"}
     for key in raw:
         if key not in known:
