@@ -81,16 +81,17 @@ L0_JOINT_MIN_POINTS = 100
 def _l0_denoise(pts, normals, ridx, groups, params: l0.L0Params):
     """L0 normal smoothing and repositioning of the stacked regions: (normals, points, solves).
 
-    No edge joins two regions, so the problem separates. The large regions are
-    solved together (one banded system, less overhead); each small one alone,
-    because a small region whose split variable stays busy would otherwise make
-    every continuation step a solve of the whole cloud (one pair of 40-point
-    regions took a frame from 16 joint solves to 76, and its L0 from 10 to 44 ms).
+    No edge joins two regions, so the problem separates, and regions are solved
+    together to share the per-step overhead: the large ones in one set, the small
+    ones in another. A small region whose split variable stays busy then makes
+    every continuation step a solve of the small set only (solved with the large
+    ones, one pair of 40-point regions took a frame from 16 solves to 76, and its
+    L0 from 10 to 44 ms; solved each alone, the pair cost 2.5 ms in per-step overhead).
     """
     smoothed, moved = np.empty_like(normals), np.empty_like(pts)
     sizes = np.bincount(groups)
     big = sizes >= L0_JOINT_MIN_POINTS
-    sets = [np.flatnonzero(big[groups])] + [np.flatnonzero(groups == g) for g in np.flatnonzero(~big)]
+    sets = [np.flatnonzero(big[groups]), np.flatnonzero(~big[groups])]
     solves = 0
     position = np.empty(len(pts), dtype=np.int64)
     for sel in sets:
