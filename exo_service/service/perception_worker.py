@@ -202,11 +202,13 @@ class PerceptionProcess:
 
     def poll(self) -> list[dict]:
         out = []
-        while True:
+        # empty() is one poll of the pipe; get_nowait() on an empty queue also takes a lock and raises.
+        while not self.results.empty():
             try:
                 out.append(self.results.get_nowait())
             except queue.Empty:
-                return out
+                break
+        return out
 
     def stop(self) -> None:
         self._stop.set()

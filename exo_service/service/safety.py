@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,20 +23,30 @@ class SafetyLimits:
         return cls(lo, hi, float(max_speed_rad_s))
 
 
-@dataclass
 class SafetyLayer:
     """Clamps to the limits and limits the rate; in hold, stays at the last safe posture.
 
     ``filter`` never returns a setpoint outside the limits or further than
     max_speed * dt from the previous one, whatever it is given (NaN included).
+    It works on plain floats: numpy's per-call overhead on four elements was
+    50 us of the control loop's cycle.
     """
 
-    limits: SafetyLimits
-    last: np.ndarray | None = None
-    holding: bool = False
-    clamps: int = 0
-    rate_limits: int = 0
-    faults: list[str] = field(default_factory=list)
+    def __init__(self, limits: SafetyLimits):
+        self.limits = limits
+        self.holding = False
+        self.clamps = 0
+        self.rate_limits = 0
+        self.faults: list[str] = []
+        self._lower = [float(x) for x in limits.lower]
+        self._upper = [float(x) for x in limits.upper]
+        self._last: list[float] | None = None
+
+    @property
+    def last(self) -> np.ndarray | None:
+        """The last setpoint let through (rad), or None before the first."""
+        last = self._last  # one read: the loop replaces the list, the watchdog thread may read it
+        return None if last is None else np.array(last)
 
     def hold(self, reason: str) -> None:
         if reason not in self.faults:
@@ -44,19 +55,25 @@ class SafetyLayer:
 
     def filter(self, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(safe position, velocity) for the wanted position ``q``."""
-        if self.last is None:
-            self.last = np.clip(np.nan_to_num(q), self.limits.lower, self.limits.upper)
-        if self.holding or not np.all(np.isfinite(q)):
-            if not np.all(np.isfinite(q)):
+        wanted = [float(x) for x in q]
+        if self._last is None:
+            self._last = [min(max(x if math.isfinite(x) else 0.0, lo), hi)
+                          for x, lo, hi in zip(wanted, self._lower, self._upper)]
+        finite = all(math.isfinite(x) for x in wanted)
+        if self.holding or not finite:
+            if not finite:
                 self.hold("non-finite setpoint")
-            return self.last.copy(), np.zeros(4)
-        want = np.clip(q, self.limits.lower, self.limits.upper)
-        if np.any(want != q):
-            self.clamps += 1
+            return np.array(self._last), np.zeros(len(wanted))
         step = self.limits.max_speed_rad_s * dt
-        out = np.clip(want, self.last - step, self.last + step)
-        if np.any(out != want):
-            self.rate_limits += 1
-        v = (out - self.last) / dt
-        self.last = out
-        return out.copy(), v
+        out, clamped, limited = [], False, False
+        for x, lo, hi, prev in zip(wanted, self._lower, self._upper, self._last):
+            want = min(max(x, lo), hi)
+            clamped |= want != x
+            y = min(max(want, prev - step), prev + step)
+            limited |= y != want
+            out.append(y)
+        self.clamps += clamped
+        self.rate_limits += limited
+        v = np.array([(y - prev) / dt for y, prev in zip(out, self._last)])
+        self._last = out
+        return np.array(out), v
