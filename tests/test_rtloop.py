@@ -1,12 +1,14 @@
 """The fixed-rate loop's pieces: the GIL-free spin and the keep-awake thread."""
 
 import os
+import subprocess
+import sys
 import threading
 import time
 
 import pytest
 
-from exo_service.service.rtloop import FixedRate, KeepAwake
+from exo_service.service.rtloop import FixedRate, KeepAwake, make_realtime, restore_scheduling, thread_scheduling
 
 
 def test_spin_reaches_its_deadline_without_holding_the_gil():
@@ -42,6 +44,20 @@ def test_loop_keeps_its_grid_and_counts_overruns():
     assert (loop.t0 + loop.k * loop.period) - time.perf_counter() <= loop.period
 
 
+def test_cycle_work_is_the_time_between_a_wake_up_and_the_next_wait():
+    loop = FixedRate(200, spin_s=0.0005)  # 5 ms periods
+    loop.start()
+    loop.wait()
+    for _ in range(20):
+        end = time.perf_counter() + 0.002  # 2 ms of work per cycle
+        while time.perf_counter() < end:
+            pass
+        loop.wait()
+    st = loop.stats()
+    assert 2.0 <= st["cycle_work_p50_ms"] < 3.0, st
+    assert st["cycle_work_max_ms"] >= st["cycle_work_p99_ms"] >= st["cycle_work_p50_ms"]
+
+
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2, reason="needs 2 CPUs")
 def test_keep_awake_runs_at_sched_idle_on_the_loop_cpu():
     loop = FixedRate(500)
@@ -54,3 +70,34 @@ def test_keep_awake_runs_at_sched_idle_on_the_loop_cpu():
     finally:
         awake.stop()
     assert not awake._thread.is_alive()
+
+
+def _can_use_fifo() -> bool:
+    try:
+        return os.sched_get_priority_max(os.SCHED_FIFO) > 0 and os.geteuid() == 0
+    except (AttributeError, OSError):
+        return False
+
+
+@pytest.mark.skipif(not _can_use_fifo(), reason="needs SCHED_FIFO (root)")
+def test_processes_spawned_from_the_loop_thread_do_not_inherit_its_priority():
+    seen = {}
+
+    def loop_thread():
+        saved = thread_scheduling()
+        notes = make_realtime(10, -1)
+        seen["notes"] = notes
+        seen["during"] = os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK
+        child = subprocess.run([sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+                               capture_output=True, text=True, check=True)
+        seen["child"] = int(child.stdout)
+        restore_scheduling(saved)
+        seen["after"] = thread_scheduling()
+        seen["saved"] = saved
+
+    t = threading.Thread(target=loop_thread)
+    t.start()
+    t.join()
+    assert seen["during"] == os.SCHED_FIFO, seen["notes"]
+    assert seen["child"] == os.SCHED_OTHER
+    assert seen["after"] == seen["saved"]

@@ -25,13 +25,29 @@ def make_realtime(priority: int, cpu: int) -> list[str]:
             notes.append(f"loop not pinned to CPU {cpu}: {exc}")
     if priority > 0:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            # Reset on fork: a process spawned from this thread starts SCHED_OTHER, never above the loop.
+            os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
             notes.append(f"loop runs SCHED_FIFO at priority {priority}")
         except (OSError, AttributeError) as exc:
             notes.append(f"loop stays SCHED_OTHER (SCHED_FIFO {priority} refused: {exc})")
     for n in notes:
         log.info(n)
     return notes
+
+
+def thread_scheduling() -> tuple:
+    """This thread's policy, priority and CPUs, for :func:`restore_scheduling`."""
+    return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0)
+
+
+def restore_scheduling(saved: tuple) -> None:
+    """Put this thread back as :func:`thread_scheduling` found it (after the loop has run on it)."""
+    policy, priority, cpus = saved
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
+        os.sched_setaffinity(0, cpus)
+    except OSError as exc:
+        log.warning("could not restore the thread's scheduling: %s", exc)
 
 
 def _gil_free_spinner():
@@ -137,6 +153,7 @@ class FixedRate:
         self.overruns = 0
         self.missed = 0
         self._wakes = np.zeros(keep)
+        self._busy = np.zeros(keep)  # from each wake-up to the next wait(): the cycle's own work
         self._n = 0
         spinner = _gil_free_spinner()
         self.gil_free_spin = spinner is not None
@@ -151,6 +168,8 @@ class FixedRate:
         self.k += 1
         deadline = self.t0 + self.k * self.period
         now = time.perf_counter()
+        if 0 < self._n <= len(self._busy):
+            self._busy[self._n - 1] = now - self._wakes[self._n - 1]
         if now > deadline:
             late_slots = int((now - deadline) / self.period)
             self.overruns += 1
@@ -176,9 +195,12 @@ class FixedRate:
         e = self.period_errors_ms()
         if not len(e):
             return {"cycles": 0}
+        busy = self._busy[: self._n - 1] * 1e3
         elapsed = time.perf_counter() - self.t0
         return {"cycles": int(self.k), "rate_hz": self.k / elapsed if elapsed > 0 else 0.0,
                 "jitter_p50_ms": float(np.percentile(e, 50)), "jitter_p99_ms": float(np.percentile(e, 99)),
                 "jitter_p999_ms": float(np.percentile(e, 99.9)), "jitter_max_ms": float(e.max()),
                 "overruns": int(self.overruns), "missed": int(self.missed),
-                "missed_fraction": self.missed / max(self.k, 1)}
+                "missed_fraction": self.missed / max(self.k, 1),
+                "cycle_work_p50_ms": float(np.percentile(busy, 50)),
+                "cycle_work_p99_ms": float(np.percentile(busy, 99)), "cycle_work_max_ms": float(busy.max())}

@@ -7,6 +7,7 @@ import logging
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,7 +18,7 @@ from exo_service.gait.plan import JOINTS
 
 from .notify import Notifier
 from .perception_worker import PerceptionProcess
-from .rtloop import FixedRate, KeepAwake, make_realtime
+from .rtloop import FixedRate, KeepAwake, make_realtime, restore_scheduling, thread_scheduling
 from .safety import SafetyLayer, SafetyLimits
 from .scene import mock_scene_and_walk
 from .statemachine import Mode, StateMachine
@@ -53,7 +54,10 @@ class ExoService:
         self.stairs: dict | None = None
         self.steps_climbed = 0
         self.frame_to_plan_ms: float | None = None
-        self.perception_latency_ms: list[float] = []
+        # The newest measurements' frame-to-result latency and compute time (ms), bounded for long runs.
+        self.perception_latency_ms: deque[float] = deque(maxlen=100_000)
+        self.perception_compute_ms: deque[float] = deque(maxlen=100_000)
+        self.frames_measured = 0
         self.last_frame_t = None
         self._last_cycle: float | None = None  # None until the loop's first cycle
         self._stop = threading.Event()
@@ -139,6 +143,7 @@ class ExoService:
         loop = FixedRate(rate, s["spin_s"])
         watchdog = threading.Thread(target=self._watchdog, name="loop-watchdog", daemon=True)
         watchdog.start()
+        saved_scheduling = thread_scheduling()
         notes = make_realtime(s["rt_priority"] if s["realtime"] else 0, s["loop_cpu"])
         awake = None
         if not loop.gil_free_spin:
@@ -206,6 +211,8 @@ class ExoService:
                         continue
                     self.last_frame_t = now
                     self.perception_latency_ms.append((res["t_done"] - res["t_frame"]) * 1e3)
+                    self.perception_compute_ms.append(res["compute_ms"])
+                    self.frames_measured += 1
                     if self.telemetry:
                         self.telemetry.push("stairs", {k: res.get(k) for k in (
                             "detected", "direction", "riser_height_mm", "tread_depth_mm", "steps",
@@ -282,6 +289,7 @@ class ExoService:
             self._stop.set()
             if awake is not None:
                 awake.stop()
+            restore_scheduling(saved_scheduling)
         if self.telemetry:
             self.telemetry.push("status", self.status(loop))
         return self.summary(loop, time.monotonic() - t_start, notes)
@@ -302,7 +310,8 @@ class ExoService:
             "run_s": run_s, "loop_rate_hz": st.get("rate_hz"), "jitter_p50_ms": st.get("jitter_p50_ms"),
             "jitter_p99_ms": st.get("jitter_p99_ms"), "jitter_p999_ms": st.get("jitter_p999_ms"),
             "overruns": st.get("overruns"), "missed_deadlines": st.get("missed"),
-            "missed_fraction": st.get("missed_fraction"), "state": self.sm.mode.value,
+            "missed_fraction": st.get("missed_fraction"), "cycle_work_p50_ms": st.get("cycle_work_p50_ms"),
+            "cycle_work_p99_ms": st.get("cycle_work_p99_ms"), "state": self.sm.mode.value,
             "steps_climbed": self.steps_climbed,
             "stairs": None if self.stairs is None else {
                 "riser_height_mm": self.stairs["riser_height_mm"], "tread_depth_mm": self.stairs["tread_depth_mm"],
@@ -318,7 +327,7 @@ class ExoService:
             "encoding_position_range_rad": {str(j.motor_id): [j.ranges.p_min, j.ranges.p_max] for j in joints},
             "frame_to_plan_ms": self.frame_to_plan_ms,
             "perception_latency_ms_p50": float(np.median(lat)) if lat else None,
-            "frames_measured": len(lat),
+            "frames_measured": self.frames_measured,
             "faults": self.faults, "safety": {"clamps": self.safety.clamps, "rate_limits": self.safety.rate_limits},
             "realtime": notes, "transitions": [[round(t, 3), a, b] for t, a, b in self.sm.history],
         }
