@@ -2,7 +2,17 @@
 
 The frames are rendered before the run and replayed at 30 fps (the replay driver):
 rendering them live would take most of a core by itself. The motors and the IMU
-are the mocks of config/mock.toml; the loop's CPU is kept awake (rtloop.KeepAwake).
+are the mocks of config/mock.toml, in their process on CPU 0.
+
+Two layouts of the loop's CPU (1) and perception, run one after the other:
+- ``separate`` (the baseline): perception alone on CPU 0, the loop's CPU kept awake
+  (rtloop.KeepAwake) and spinning 0.4 ms before each deadline;
+- ``shared``: perception on the loop's CPU at nice 0 under the SCHED_FIFO loop, so
+  the loop preempts it at once and CPU 0 stays nearly idle. On this VM the host
+  takes time from one vCPU while the other is busy; a second busy vCPU, not the
+  work on the loop's own, is what costs the loop its worst periods.
+The shared layout needs SCHED_FIFO (root or CAP_SYS_NICE); without it perception
+and the loop would share the CPU as equals, and the bench says so.
 """
 
 from __future__ import annotations
@@ -13,12 +23,12 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
-
-import numpy as np
 
 from exo_service.perception.inputs import save_depth_png
 from exo_service.perception.synthetic import Pose, Scene, render
@@ -26,6 +36,13 @@ from exo_service.service.config import ConfigError, validate_config
 from exo_service.service.run import ExoService
 
 REPO = Path(__file__).resolve().parents[1]
+LAYOUTS = {
+    "separate": {"realtime": True, "loop_cpu": 1, "perception_cpu": 0, "perception_nice": 5, "mocks_cpu": 0,
+                 "keep_cpu_awake": True, "spin_s": 0.0004},
+    "shared": {"realtime": True, "loop_cpu": 1, "perception_cpu": 1, "perception_nice": 0, "mocks_cpu": 0,
+               "keep_cpu_awake": False, "spin_s": 0.0001},
+}
+TARGETS = {"jitter_p99_ms": 0.3, "jitter_p999_ms": 1.0, "missed_fraction": 1e-4, "frame_to_plan_ms": 50.0}
 
 
 def steal_ticks() -> dict[str, int]:
@@ -38,66 +55,105 @@ def steal_ticks() -> dict[str, int]:
     return out
 
 
+def _percentile(values, q: float) -> float | None:
+    return float(np.percentile(np.asarray(values), q)) if len(values) else None
+
+
+def run_layout(raw: dict, seconds: float) -> dict:
+    cfg = validate_config(raw, "config/mock.toml with the bench's changes")
+    svc = ExoService(cfg)
+    try:
+        svc.start()
+        steal0 = steal_ticks()
+        s = svc.run(seconds)
+        steal = {k: (v - steal0.get(k, 0)) * 10 for k, v in steal_ticks().items()}  # ms at USER_HZ 100
+    finally:
+        svc.stop()
+    result = {k: s[k] for k in ("run_s", "loop_rate_hz", "jitter_p50_ms", "jitter_p99_ms", "jitter_p999_ms",
+                                "overruns", "missed_deadlines", "missed_fraction", "cycle_work_p50_ms",
+                                "cycle_work_p99_ms", "frame_to_plan_ms", "frames_measured", "state",
+                                "steps_climbed", "realtime")}
+    result["frames_offered"] = int(seconds * 30)
+    for name, values in (("latency", svc.perception_latency_ms), ("compute", svc.perception_compute_ms)):
+        result[f"perception_{name}_ms_p50"] = _percentile(values, 50)
+        result[f"perception_{name}_ms_p99"] = _percentile(values, 99)
+    result["steal_ms"] = steal
+    return result
+
+
+def _num(v, spec: str) -> str:
+    return "-" if v is None else spec.format(v)
+
+
+def report(results: dict, seconds: float) -> str:
+    out = [f"## Service: {seconds:.0f} s at 500 Hz, perception on a 30 fps camera, per layout\n",
+           "| layout | p50 period err ms | p99 | p99.9 | overruns | missed | frames measured | frame-to-plan ms |",
+           "|---|---|---|---|---|---|---|---|"]
+    for name, r in results.items():
+        out.append(f"| {name} | {r['jitter_p50_ms']:.3f} | {r['jitter_p99_ms']:.3f} | {r['jitter_p999_ms']:.3f} | "
+                   f"{r['overruns']} | {100 * r['missed_fraction']:.3f} % | {r['frames_measured']} / "
+                   f"{r['frames_offered']} | {_num(r['frame_to_plan_ms'], '{:.1f}')} |")
+    out.append("| target | | 0.3 | 1 | | 0.01 % | all | 50 |")
+    if "separate" in results and "shared" in results:
+        a, b = results["separate"], results["shared"]
+        ratios = []
+        for key, label in (("jitter_p99_ms", "p99"), ("jitter_p999_ms", "p99.9"), ("missed_fraction", "missed")):
+            ratios.append(f"{label} x{a[key] / b[key]:.1f}" if b[key] else f"{label}: shared has none")
+        out.append(f"\nshared against the separate baseline (how many times smaller): {', '.join(ratios)}")
+    for name, r in results.items():
+        out.append(f"\n{name}: loop cycle work p50 {r['cycle_work_p50_ms']:.3f} ms, p99 {r['cycle_work_p99_ms']:.3f}; "
+                   f"perception compute p50 {_num(r['perception_compute_ms_p50'], '{:.1f}')} ms, p99 "
+                   f"{_num(r['perception_compute_ms_p99'], '{:.1f}')}; latency p50 "
+                   f"{_num(r['perception_latency_ms_p50'], '{:.1f}')} ms, p99 "
+                   f"{_num(r['perception_latency_ms_p99'], '{:.1f}')}; {r['state']}, {r['steps_climbed']} steps")
+        out.append(f"  {'; '.join(r['realtime'])}; time stolen by the host (ms): {r['steal_ms']}")
+        if not any("SCHED_FIFO at" in note for note in r["realtime"]):
+            out.append("  the loop did not get SCHED_FIFO: this layout's figures mean little without it")
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--frames", type=int, default=30, help="distinct frames (noise seeds) to cycle")
+    ap.add_argument("--layout", choices=[*LAYOUTS, "both"], default="both")
     ap.add_argument("--out", default="out/bench_service.json")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                    help="override a config key (a TOML value), e.g. service.perception_cpu=1")
+                    help="override a config key (a TOML value) in every layout, e.g. service.spin_s=0.0002")
     args = ap.parse_args(argv)
-    tmp = Path(tempfile.mkdtemp())
-    files = []
-    for i in range(args.frames):
-        frame = render(Scene(rise_m=0.15, run_m=0.28, steps=2, first_step_m=0.35), Pose(height_m=1.1, pitch_deg=52),
-                       seed=i)
-        save_depth_png(tmp / f"f{i:03d}.png", frame.depth_m, frame.intrinsics)
-        files.append(str(tmp / f"f{i:03d}.png"))
-    raw = tomllib.loads((REPO / "config" / "mock.toml").read_text())
-    raw["camera"] = {"driver": "replay", "fps": 30, "loop": True, "files": files}
-    raw["telemetry"]["listen"] = ["tcp/127.0.0.1:17449"]
-    # With a replayed camera, keeping the loop's CPU awake did not add to the time stolen from CPU 0
-    # (30 ms in 30 s either way); config/mock.toml says why the demo, rendering live, does without.
-    raw["service"]["keep_cpu_awake"] = True
+    overrides = []
     for item in args.set:
         key, _, value = item.partition("=")
         section, _, name = key.partition(".")
         if not name or not value:
             ap.error(f"--set {item!r}: expected SECTION.KEY=VALUE")
-        raw.setdefault(section, {})[name] = tomllib.loads(f"v = {value}")["v"]
-    try:
-        cfg = validate_config(raw, "config/mock.toml with the bench's changes")
-    except ConfigError as exc:
-        ap.error(str(exc))
-    svc = ExoService(cfg)
-    try:
-        svc.start()
-        steal0 = steal_ticks()
-        s = svc.run(args.seconds)
-        steal = {k: (v - steal0.get(k, 0)) * 10 for k, v in steal_ticks().items()}  # ms at USER_HZ 100
-    finally:
-        svc.stop()
-    lat = np.array(svc.perception_latency_ms)
-    result = {k: s[k] for k in ("run_s", "loop_rate_hz", "jitter_p50_ms", "jitter_p99_ms", "jitter_p999_ms",
-                                "overruns", "missed_deadlines", "missed_fraction", "frame_to_plan_ms",
-                                "frames_measured", "state", "steps_climbed")}
-    result["frames_offered"] = int(args.seconds * 30)
-    result["perception_latency_ms_p50"] = float(np.median(lat)) if len(lat) else None
-    result["perception_latency_ms_p99"] = float(np.percentile(lat, 99)) if len(lat) else None
-    result["realtime"] = s["realtime"]
-    result["steal_ms"] = steal
+        try:
+            overrides.append((section, name, tomllib.loads(f"v = {value}")["v"]))
+        except tomllib.TOMLDecodeError as exc:
+            ap.error(f"--set {item!r}: the value is not TOML: {exc}")
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        files = []
+        for i in range(args.frames):
+            frame = render(Scene(rise_m=0.15, run_m=0.28, steps=2, first_step_m=0.35),
+                           Pose(height_m=1.1, pitch_deg=52), seed=i)
+            files.append(str(Path(tmp) / f"f{i:03d}.png"))
+            save_depth_png(files[-1], frame.depth_m, frame.intrinsics)
+        for layout in (LAYOUTS if args.layout == "both" else [args.layout]):
+            raw = tomllib.loads((REPO / "config" / "mock.toml").read_text())
+            raw["camera"] = {"driver": "replay", "fps": 30, "loop": True, "files": files}
+            raw["telemetry"]["listen"] = ["tcp/127.0.0.1:17449"]
+            raw["service"].update(LAYOUTS[layout])
+            for section, name, value in overrides:
+                raw.setdefault(section, {})[name] = value
+            try:
+                results[layout] = run_layout(raw, args.seconds)
+            except ConfigError as exc:
+                ap.error(str(exc))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1, default=float))
-    print(f"## Service: {args.seconds:.0f} s at 500 Hz, perception on a 30 fps camera\n")
-    print("| p50 period err ms | p99 | p99.9 | overruns | missed | frames measured | frame-to-plan ms |")
-    print("|---|---|---|---|---|---|---|")
-    print(f"| {result['jitter_p50_ms']:.3f} | {result['jitter_p99_ms']:.3f} | {result['jitter_p999_ms']:.3f} | "
-          f"{result['overruns']} | {100 * result['missed_fraction']:.3f} % | {result['frames_measured']} / "
-          f"{result['frames_offered']} | {result['frame_to_plan_ms'] or float('nan'):.1f} |")
-    print(f"\nperception latency p50 {result['perception_latency_ms_p50']:.1f} ms, p99 "
-          f"{result['perception_latency_ms_p99']:.1f} ms; {result['state']}, {result['steps_climbed']} steps; "
-          f"{'; '.join(s['realtime'])}")
-    print(f"time stolen by the hypervisor during the run (ms): {steal}")
+    Path(args.out).write_text(json.dumps({"seconds": args.seconds, "targets": TARGETS, "layouts": results},
+                                         indent=1, default=float))
+    print(report(results, args.seconds))
     return 0
 
 
