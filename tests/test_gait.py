@@ -181,3 +181,16 @@ def test_vectorised_ik_matches_the_scalar_one_and_names_the_point_out_of_reach()
     assert np.allclose(many, [leg.ik(p) for p in pts], atol=1e-12)
     with pytest.raises(GaitError, match="out of reach"):
         leg.ik_many(np.array([[0.0, -0.5], [0.0, -1.2]]))
+
+
+def test_rest_to_rest_is_the_rest_to_rest_quintic():
+    from exo_service.gait.quintic import rest_to_rest
+
+    c = quintic_coefficients(0.0, 1.0, 1.0)
+    tau = np.linspace(-0.5, 1.5, 401)
+    inside = np.clip(tau, 0.0, 1.0)
+    for d in (0, 1, 2):
+        want = quintic_eval(c, inside, d)
+        if d:
+            want = np.where((tau > 0) & (tau < 1), want, 0.0)
+        assert np.allclose(rest_to_rest(tau, d), want, rtol=0, atol=1e-12), d

@@ -70,9 +70,9 @@ class Phase:
         ddu = rest_to_rest(tau, 2) / self.duration**2
         return self.path(u, 2) * (du**2)[:, None] + self.path(u, 1) * ddu[:, None]
 
-    def cartesian(self, s, leg: Leg) -> tuple[np.ndarray, dict]:
-        """Hip (n, 2) and feet {'left', 'right': (n, 2)} at phase-local times ``s``."""
-        q = self.joints(s)
+    def cartesian(self, s, leg: Leg, q: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+        """Hip (n, 2) and feet {'left', 'right': (n, 2)} at phase-local times ``s`` (``q``: the joints there)."""
+        q = self.joints(s) if q is None else q
         anchor = self.anchor
         a = _SIDE_JOINTS[anchor]
         _, foot_rel = leg.fk(q[:, a.start], q[:, a.start + 1])
@@ -124,7 +124,7 @@ class GaitPlan:
             s = np.clip(t[sel] - ph.t_start, 0.0, ph.duration)
             q[sel] = ph.joints(s)
             qd[sel] = ph.joints(s, 1)
-            h, f = ph.cartesian(s, params.leg)
+            h, f = ph.cartesian(s, params.leg, q[sel])
             hip[sel] = h
             feet["left"][sel] = f["left"]
             feet["right"][sel] = f["right"]

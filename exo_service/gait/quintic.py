@@ -36,18 +36,22 @@ def quintic_eval(c: np.ndarray, s, derivative: int = 0) -> np.ndarray:
     raise ValueError("derivative must be 0, 1 or 2")
 
 
-_REST_TO_REST = quintic_coefficients(0.0, 1.0, 1.0)
-
-
 def rest_to_rest(tau, derivative: int = 0) -> np.ndarray:
     """The normalised time law 10 tau^3 - 15 tau^4 + 6 tau^5 (or a derivative in tau), tau clipped to [0, 1].
 
     It goes from 0 to 1 with zero velocity and acceleration at both ends; outside
-    [0, 1] it is flat (0 or 1, derivatives 0).
+    [0, 1] it is flat (0 or 1, derivatives 0). Factored forms: the planner calls
+    this a thousand times a step, and the general polynomial cost three times as much.
     """
-    tau = np.asarray(tau, float)
-    inside = (tau > 0.0) & (tau < 1.0) if derivative else np.ones(tau.shape, bool)
-    return np.where(inside, quintic_eval(_REST_TO_REST, np.clip(tau, 0.0, 1.0), derivative), 0.0)
+    t = np.clip(np.asarray(tau, float), 0.0, 1.0)
+    if derivative == 0:
+        return t**3 * (10.0 + t * (6.0 * t - 15.0))
+    w = t * (1.0 - t)
+    if derivative == 1:
+        return 30.0 * w * w
+    if derivative == 2:
+        return 60.0 * w * (1.0 - 2.0 * t)
+    raise ValueError("derivative must be 0, 1 or 2")
 
 
 def peak_speed_factor() -> float:
