@@ -37,9 +37,11 @@ from exo_service.service.run import ExoService
 
 REPO = Path(__file__).resolve().parents[1]
 LAYOUTS = {
-    "separate": {"realtime": True, "loop_cpu": 1, "perception_cpu": 0, "perception_nice": 5, "mocks_cpu": 0,
+    "separate": {"realtime": True, "loop_cpu": 1, "perception_cpu": 0, "perception_nice": 5, "planner_cpu": 0,
+                 "mocks_cpu": 0,
                  "keep_cpu_awake": True, "spin_s": 0.0004},
-    "shared": {"realtime": True, "loop_cpu": 1, "perception_cpu": 1, "perception_nice": 0, "mocks_cpu": 0,
+    "shared": {"realtime": True, "loop_cpu": 1, "perception_cpu": 1, "perception_nice": 0, "planner_cpu": 0,
+               "mocks_cpu": 0,
                "keep_cpu_awake": False, "spin_s": 0.0001},
 }
 TARGETS = {"jitter_p99_ms": 0.3, "jitter_p999_ms": 1.0, "missed_fraction": 1e-4, "frame_to_plan_ms": 50.0}
@@ -71,8 +73,8 @@ def run_layout(raw: dict, seconds: float) -> dict:
         svc.stop()
     result = {k: s[k] for k in ("run_s", "loop_rate_hz", "jitter_p50_ms", "jitter_p99_ms", "jitter_p999_ms",
                                 "overruns", "missed_deadlines", "missed_fraction", "cycle_work_p50_ms",
-                                "cycle_work_p99_ms", "frame_to_plan_ms", "frames_measured", "state",
-                                "steps_climbed", "realtime")}
+                                "cycle_work_p99_ms", "frame_to_plan_ms", "frame_to_plan_parts_ms", "frames_measured",
+                                "state", "steps_climbed", "realtime")}
     result["frames_offered"] = int(seconds * 30)
     for name, values in (("latency", svc.perception_latency_ms), ("compute", svc.perception_compute_ms)):
         result[f"perception_{name}_ms_p50"] = _percentile(values, 50)
@@ -106,6 +108,8 @@ def report(results: dict, seconds: float) -> str:
                    f"{_num(r['perception_compute_ms_p99'], '{:.1f}')}; latency p50 "
                    f"{_num(r['perception_latency_ms_p50'], '{:.1f}')} ms, p99 "
                    f"{_num(r['perception_latency_ms_p99'], '{:.1f}')}; {r['state']}, {r['steps_climbed']} steps")
+        parts = ", ".join(f"{k} {v:.1f}" for k, v in r["frame_to_plan_parts_ms"].items())
+        out.append(f"  frame-to-plan ms: {parts or '-'}")
         out.append(f"  {'; '.join(r['realtime'])}; time stolen by the host (ms): {r['steal_ms']}")
         if not any("SCHED_FIFO at" in note for note in r["realtime"]):
             out.append("  the loop did not get SCHED_FIFO: this layout's figures mean little without it")

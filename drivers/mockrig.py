@@ -9,21 +9,16 @@ fault injection reaches them through :meth:`MockRig.call`.
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 
 from .lifecycle import DriverError
-from .spawn import start_process
+from .spawn import settle, start_process
 
 # Interfaces that carry frames between processes; python-can's virtual bus does not.
 SHARED_INTERFACES = ("exo_unix", "socketcan")
 
 
 def _rig_main(conn, imu: dict | None, motors: dict | None, walk, cpu: int) -> None:
-    if cpu >= 0:
-        try:
-            os.sched_setaffinity(0, {cpu})
-        except OSError:
-            pass
+    settle(cpu)
     from .imu.mock import MockImuWriter
     from .motors.mock import MockMotor, MockMotorBus
 

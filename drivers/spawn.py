@@ -21,3 +21,16 @@ def start_process(proc) -> None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def settle(cpu: int = -1, nice: int = 0) -> str:
+    """In a helper process: lower its priority by ``nice`` and pin it to ``cpu`` (-1: any); what happened."""
+    if nice:
+        os.nice(nice)
+    if cpu < 0:
+        return f"nice {nice}, unpinned"
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except (OSError, AttributeError) as exc:
+        return f"nice {nice}, not pinned to CPU {cpu}: {exc}"
+    return f"nice {nice}, pinned to CPU {cpu}"

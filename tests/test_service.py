@@ -214,7 +214,7 @@ def test_command_trigger_needs_commands_enabled(tmp_path):
 
 
 def test_step_plans_join_and_later_steps_follow_the_newest_measurement(tmp_path):
-    from exo_service.service.perception_worker import gait_params, plan_step
+    from exo_service.service.planner_worker import gait_params, plan_step
 
     cfg, _ = _config(tmp_path)
     params = gait_params(cfg)

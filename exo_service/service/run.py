@@ -54,6 +54,8 @@ class ExoService:
         self.stairs: dict | None = None
         self.steps_climbed = 0
         self.frame_to_plan_ms: float | None = None
+        # Where it went: the frame measured, the plan requested, waiting for the planner, planning.
+        self.frame_to_plan_parts_ms: dict[str, float] = {}
         # The newest measurements' frame-to-result latency and compute time (ms), bounded for long runs.
         self.perception_latency_ms: deque[float] = deque(maxlen=100_000)
         self.perception_compute_ms: deque[float] = deque(maxlen=100_000)
@@ -65,7 +67,7 @@ class ExoService:
         self.can_errors = 0
         self.step_plans: dict = {}
         self.current = None
-        self._confirm_frame_t = None
+        self._confirm_frame_t = self._confirm_done_t = None
 
     # -- set-up -----------------------------------------------------------------------------------------
 
@@ -200,7 +202,14 @@ class ExoService:
                         self.step_plans[plan.step] = plan
                         if plan.step == 1 and self._confirm_frame_t is not None:
                             self.frame_to_plan_ms = (res["t_done"] - self._confirm_frame_t) * 1e3
-                            log.info("first step planned %.1f ms after its frame (%.1f s)", self.frame_to_plan_ms,
+                            self.frame_to_plan_parts_ms = {
+                                "measured": (self._confirm_done_t - self._confirm_frame_t) * 1e3,
+                                "requested": (res["t_requested"] - self._confirm_done_t) * 1e3,
+                                "queued": (res["t_started"] - res["t_requested"]) * 1e3,
+                                "planned": (res["t_done"] - res["t_started"]) * 1e3}
+                            log.info("first step planned %.1f ms after its frame (%s; %.1f s long)",
+                                     self.frame_to_plan_ms, ", ".join(
+                                         f"{k} {v:.1f}" for k, v in self.frame_to_plan_parts_ms.items()),
                                      plan.duration)
                         continue
                     if res["kind"] == "fault":
@@ -219,7 +228,7 @@ class ExoService:
                             "distance_to_first_step_mm", "confidence", "seq", "compute_ms")})
                     if res.get("confirmed") and self.sm.mode is Mode.STANDING:
                         self.stairs = res["confirmed"]
-                        self._confirm_frame_t = res["t_frame"]
+                        self._confirm_frame_t, self._confirm_done_t = res["t_frame"], res["t_done"]
                         self.sm.go(Mode.CONFIRMED, f"{self.stairs['direction']} "
                                    f"{self.stairs['riser_height_mm']:.0f} x {self.stairs['tread_depth_mm']} mm")
                 if self.sm.mode is Mode.CONFIRMED and 1 in self.step_plans:
@@ -325,7 +334,7 @@ class ExoService:
             "motor_max_speed_rad_s": {str(j.motor_id): abs(j.gear_ratio) * self.limits.max_speed_rad_s
                                       for j in joints},
             "encoding_position_range_rad": {str(j.motor_id): [j.ranges.p_min, j.ranges.p_max] for j in joints},
-            "frame_to_plan_ms": self.frame_to_plan_ms,
+            "frame_to_plan_ms": self.frame_to_plan_ms, "frame_to_plan_parts_ms": self.frame_to_plan_parts_ms,
             "perception_latency_ms_p50": float(np.median(lat)) if lat else None,
             "frames_measured": self.frames_measured,
             "faults": self.faults, "safety": {"clamps": self.safety.clamps, "rate_limits": self.safety.rate_limits},

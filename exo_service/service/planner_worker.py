@@ -1,0 +1,106 @@
+"""Gait planning in its own process: each step planned on request and published in shared memory.
+
+Planning a step takes about 11 ms. Done in the perception process it delayed the
+frames behind it, and with perception sharing the loop's CPU it ran at the share
+the loop leaves; here it runs where ``service.planner_cpu`` puts it.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import time
+
+import numpy as np
+
+from drivers.spawn import settle
+
+
+def _publish_plan(plan, step: int, count: int, results: mp.Queue, segments: list, times: dict | None = None) -> None:
+    """The plan's samples into shared memory; the loop maps them without copying or unpickling."""
+    from multiprocessing import shared_memory
+
+    n = len(plan.t)
+    shm = shared_memory.SharedMemory(create=True, size=max(1, n * 9 * 8))
+    block = np.ndarray((n, 9), dtype=np.float64, buffer=shm.buf)
+    block[:, 0] = plan.t
+    block[:, 1:5] = plan.q
+    block[:, 5:9] = plan.qd
+    segments.append(shm)
+    results.put({"kind": "plan", "step": step, "count": count, "shm": shm.name, "n": n, "rate_hz": plan.rate_hz,
+                 "duration": plan.duration, "t_done": time.monotonic(), **(times or {}),
+                 "phases": [(ph.name, ph.leg, ph.t_start, ph.t_start + ph.duration) for ph in plan.phases]})
+
+
+def gait_params(cfg: dict):
+    """The planner's parameters from the gait and safety sections (the tighter speed limit wins)."""
+    from exo_service.gait.planner import GaitParams
+
+    g, sf = cfg["gait"], cfg["safety"]
+    return GaitParams(max_joint_speed_rad_s=min(g["max_joint_speed_rad_s"], sf["max_joint_speed_rad_s"]),
+                      max_joint_accel_rad_s2=g["max_joint_accel_rad_s2"],
+                      clearance_margin_m=g["clearance_mm"] / 1000.0, phase_time_s=g["phase_time_s"],
+                      rate_hz=cfg["service"]["rate_hz"],
+                      hip_limits_rad=tuple(np.deg2rad(sf["hip_limits_deg"])),
+                      knee_limits_rad=tuple(np.deg2rad(sf["knee_limits_deg"])))
+
+
+def plan_step(step: int, count: int, latest: dict, params):
+    """The plan of ``step`` (1-based) of ``count``: from standing to standing on its tread.
+
+    Step 1 starts at the measured distance to the first edge, with that step's own
+    rise when measured. A later step starts where the previous one left the feet
+    (its landing point on the tread), and takes the rise and run of ``latest``, the
+    newest confirmed measurement: the camera has moved on by then, so which riser
+    its first entry is would be a guess, but the staircase's medians are not.
+    Steps end with the feet together and the legs straight, so consecutive plans join.
+    """
+    from exo_service.gait.planner import landing_offset_m, plan_stairs
+    from exo_service.gait.stairs import StairSpec
+
+    rise = latest["riser_height_mm"] / 1000.0
+    run = (latest["tread_depth_mm"] or 280.0) / 1000.0
+    if step == 1:
+        first = latest["steps"][0] if latest["steps"] else {}
+        rise = (first.get("rise_mm") or rise * 1000.0) / 1000.0
+        edge = latest["distance_to_first_step_mm"] / 1000.0
+    else:
+        edge = run - landing_offset_m(params)
+    last = step == count
+    return plan_stairs(StairSpec((rise,), (None if last else run,), edge, latest["direction"]), params)
+
+
+def _warm_up(params) -> None:
+    """Plan one step and throw it away: the first plan of a process pays for imports and first calls
+    (about 0.4 s), which must not fall on the frame that confirms a staircase."""
+    plan_step(1, 1, {"riser_height_mm": 150.0, "tread_depth_mm": 280.0, "steps": [],
+                     "distance_to_first_step_mm": 350.0, "direction": "ascending"}, params)
+
+
+def _planner(cfg: dict, requests: mp.Queue, results: mp.Queue, stop) -> None:
+    from exo_service.gait.kinematics import GaitError
+
+    s = cfg["service"]
+    settle(s["planner_cpu"], s["perception_nice"])
+    params = gait_params(cfg)
+    _warm_up(params)
+    segments: list = []
+    refused = False
+    while not stop.is_set():
+        try:
+            req = requests.get(timeout=0.05)
+        except queue.Empty:
+            continue
+        if refused:
+            continue  # after a refused step nothing further is planned: the loop holds on the fault
+        t_started = time.monotonic()
+        try:
+            _publish_plan(plan_step(req["step"], req["count"], req["latest"], params), req["step"], req["count"],
+                          results, segments, {"t_requested": req["t_requested"], "t_started": t_started})
+        except GaitError as exc:
+            refused = True
+            results.put({"kind": "fault", "message": f"gait: step {req['step']} refused: {exc}"})
+    stop.wait()
+    for shm in segments:
+        shm.close()
+        shm.unlink()
