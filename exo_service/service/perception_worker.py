@@ -7,6 +7,7 @@ writes the IMU pitch into a shared value the worker reads for each frame.
 
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
 import queue
 import time
@@ -55,6 +56,10 @@ def _worker(cfg: dict, pitch, want_step, requests: mp.Queue, results: mp.Queue, 
     except Exception as exc:  # noqa: BLE001 - reported to the loop as a fault
         results.put({"kind": "fault", "message": f"camera: {exc}"})
         return
+    # What is loaded by now (numpy, scipy, open3d, numba: ~180k objects) lives as long as the process;
+    # frozen, a full collection does not walk it again.
+    gc.collect()
+    gc.freeze()
     history: list[dict] = []
     latest = None  # the newest confirmed staircase
     count = planned = 0

@@ -7,6 +7,7 @@ the loop leaves; here it runs where ``service.planner_cpu`` puts it.
 
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
 import queue
 import time
@@ -84,6 +85,8 @@ def _planner(cfg: dict, requests: mp.Queue, results: mp.Queue, stop) -> None:
     settle(s["planner_cpu"], s["perception_nice"])
     params = gait_params(cfg)
     _warm_up(params)
+    gc.collect()
+    gc.freeze()  # as in the perception worker: full collections skip what is loaded for good
     segments: list = []
     refused = False
     while not stop.is_set():
