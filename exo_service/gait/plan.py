@@ -90,17 +90,50 @@ class GaitPlan:
     ``query(t)`` costs a few microseconds: an index and a linear blend of two samples.
     """
 
-    def __init__(self, t, q, qd, hip, feet, phases, params, spec):
-        self.t, self.q, self.qd, self.hip, self.feet = t, q, qd, hip, feet
+    def __init__(self, t, q, qd, phases, params, spec):
+        self.t, self.q, self.qd = t, q, qd
         self.phases, self.params, self.spec = phases, params, spec
         self.rate_hz = params.rate_hz
         self._dt = 1.0 / params.rate_hz
         self._last = len(t) - 1
         self._q = self._qd = None  # Python lists, made on the first query: indexing them beats numpy's
+        self._cartesian = None  # hip and feet, made when first asked for: the control loop never does
 
     @property
     def duration(self) -> float:
         return float(self.t[-1])
+
+    def _phase_samples(self):
+        """(phase, sample indices, phase-local times) for every phase with samples."""
+        starts = np.array([ph.t_start for ph in self.phases])
+        which = np.clip(np.searchsorted(starts, self.t, side="right") - 1, 0, len(self.phases) - 1)
+        for k, ph in enumerate(self.phases):
+            sel = np.flatnonzero(which == k)
+            if len(sel):
+                yield ph, sel, np.clip(self.t[sel] - ph.t_start, 0.0, ph.duration)
+
+    @property
+    def hip(self) -> np.ndarray:
+        """Hip positions (n, 2) in the gait frame (x forward, z up, origin at the starting stance foot; m)."""
+        return self._hip_and_feet()[0]
+
+    @property
+    def feet(self) -> dict[str, np.ndarray]:
+        """Feet positions {'left', 'right': (n, 2)} in the same frame as :attr:`hip`."""
+        return self._hip_and_feet()[1]
+
+    def _hip_and_feet(self):
+        if self._cartesian is None:
+            n = len(self.t)
+            hip = np.empty((n, 2))
+            feet = {"left": np.empty((n, 2)), "right": np.empty((n, 2))}
+            for ph, sel, s in self._phase_samples():
+                h, f = ph.cartesian(s, self.params.leg, self.q[sel])
+                hip[sel] = h
+                feet["left"][sel] = f["left"]
+                feet["right"][sel] = f["right"]
+            self._cartesian = hip, feet
+        return self._cartesian
 
     @classmethod
     def from_phases(cls, phases: list[Phase], params, spec) -> GaitPlan:
@@ -108,27 +141,11 @@ class GaitPlan:
         for ph in phases:
             ph.t_start = t0
             t0 += ph.duration
-        rate = params.rate_hz
-        n = int(math.floor(t0 * rate + 1e-9)) + 1
-        t = np.arange(n) / rate
-        starts = np.array([ph.t_start for ph in phases])
-        which = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(phases) - 1)
-        q = np.empty((n, 4))
-        qd = np.empty((n, 4))
-        hip = np.empty((n, 2))
-        feet = {"left": np.empty((n, 2)), "right": np.empty((n, 2))}
-        for k, ph in enumerate(phases):
-            sel = np.flatnonzero(which == k)
-            if len(sel) == 0:
-                continue
-            s = np.clip(t[sel] - ph.t_start, 0.0, ph.duration)
-            q[sel] = ph.joints(s)
-            qd[sel] = ph.joints(s, 1)
-            h, f = ph.cartesian(s, params.leg, q[sel])
-            hip[sel] = h
-            feet["left"][sel] = f["left"]
-            feet["right"][sel] = f["right"]
-        plan = cls(t, q, qd, hip, feet, phases, params, spec)
+        n = int(math.floor(t0 * params.rate_hz + 1e-9)) + 1
+        plan = cls(np.arange(n) / params.rate_hz, np.empty((n, 4)), np.empty((n, 4)), phases, params, spec)
+        for ph, sel, s in plan._phase_samples():
+            plan.q[sel] = ph.joints(s)
+            plan.qd[sel] = ph.joints(s, 1)
         plan.check_limits()
         return plan
 
