@@ -109,6 +109,8 @@ def test_climb_completes_and_measures_the_scene(tmp_path):
     assert abs(summary["stairs"]["riser_height_mm"] - 150) <= 3.0
     assert abs(summary["stairs"]["tread_depth_mm"] - 280) <= 5.0
     assert summary["loop_rate_hz"] == pytest.approx(500, rel=0.01)
+    assert isinstance(summary["can_frames_dropped"], int)  # the exo_unix bus counts them
+    assert summary["frame_to_plan_ms"] == pytest.approx(sum(summary["frame_to_plan_parts_ms"].values()), abs=0.5)
     _check_bus_is_safe(summary, log, cfg)
     assert seen and seen[-1]["state"] == "finished"
 

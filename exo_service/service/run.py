@@ -338,6 +338,8 @@ class ExoService:
             "perception_latency_ms_p50": float(np.median(lat)) if lat else None,
             "frames_measured": self.frames_measured,
             "faults": self.faults, "safety": {"clamps": self.safety.clamps, "rate_limits": self.safety.rate_limits},
+            # Frames this node sent that a receiver's full queue dropped (the exo_unix bus counts them).
+            "can_frames_dropped": getattr(getattr(self.motors, "bus", None), "overruns", None),
             "realtime": notes, "transitions": [[round(t, 3), a, b] for t, a, b in self.sm.history],
         }
 
