@@ -72,3 +72,18 @@ def test_legs_in_view_are_not_steps():
     frame = render(Scene(legs=True), Pose(pitch_deg=55, height_m=1.2), seed=4)
     model = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=np.deg2rad(55)).model
     assert model.detected and abs(model.rise_m - 0.15) < 0.004 and abs(model.run_m - 0.28) < 0.008
+
+
+@pytest.mark.parametrize("target_points", [1800, 1400])
+def test_run_with_an_unseen_riser_does_not_follow_the_pixel_stride(target_points):
+    # Looked down on at 52 degrees, the first riser is a single row of samples and no plane: the
+    # run starts at a nosing placed between the treads' edges, not at the upper tread's edge alone
+    # (251 mm at the stride of 1400 points, 276 mm at that of 1800).
+    from exo_service.perception.depth import RegionOfInterest
+
+    frame = render(Scene(rise_m=0.15, run_m=0.28, steps=2, first_step_m=0.35), Pose(height_m=1.1, pitch_deg=52),
+                   seed=3)
+    m = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=np.deg2rad(52),
+                      roi=RegionOfInterest(target_points=target_points))
+    assert m.model.detected and abs(m.model.rise_m - 0.15) < 0.003
+    assert abs(m.model.run_m - 0.28) < 0.004, m.model.steps

@@ -301,20 +301,51 @@ def _tread_chain(treads: list[Plane], ext: dict[int, _Extent], p: StairParams, s
     return chain
 
 
+def _rows_across(planes: list[Plane], axis: np.ndarray, p: StairParams) -> list[tuple[float, float]]:
+    """(position along the axis, top height) of regions that are one row of samples across the stairs.
+
+    A riser looked down on steeply is seen edge-on: a single row of samples at one
+    position along the axis, too thin for its plane's normal to mean anything, so
+    it is neither tread nor riser. Where it stands is still the riser's place.
+    """
+    rows = []
+    for pl in planes:
+        e = _extent(pl, axis)
+        if e.s_hi - e.s_lo <= ROW_DEPTH_M and e.width >= p.min_width_m:
+            rows.append((e.s_med, e.z_hi))
+    return rows
+
+
+# Along-axis spread (m) below which a region is one row of samples (see _rows_across).
+ROW_DEPTH_M = 0.01
+
+
 def _ascending_treads(treads: list[Plane], risers: list[Plane], axis: np.ndarray, ext: dict[int, _Extent],
-                      p: StairParams) -> StairModel:
+                      p: StairParams, rows: list[tuple[float, float]] = ()) -> StairModel:
     """Treads stepping up with some risers unseen (too short in the image when looked down on):
     rises from heights, runs between nosings. A nosing is the riser under the tread's near edge
-    where one was found (the near edge itself lies behind it, by the rounding the camera and
-    the curvature gate take off), else that near edge."""
+    where one was found, or a row of samples across the stairs there (a riser seen edge-on,
+    see _rows_across). Else it lies between two bounds: the tread's near edge lies behind it,
+    by the rounding the camera and the curvature gate take off (up to two sample spacings), and
+    the lower tread's far edge, where the unseen riser stands on it, short of it by as much. Their
+    mean (the near edge alone for the first tread of the chain). With the near edge alone, the
+    run of a 280 mm step measured 251 mm at one pixel stride and 276 mm at the next."""
     chain = _tread_chain(treads, ext, p, +1.0)
     steps, corners = [], []
     noses = []
-    for t in chain:
+    for k, t in enumerate(chain):
         near = ext[id(t)].near_edge
-        under = [float(r.centroid @ axis) for r in risers if abs(float(r.centroid @ axis) - near) < p.edge_gap_m
-                 and abs(ext[id(r)].z_hi - _height(t)) < p.edge_gap_m]
-        noses.append(min(under, key=lambda s: abs(s - near)) if under else near)
+        # A riser plane where there is one; a row of samples only where there is none.
+        for seen in ([(float(r.centroid @ axis), ext[id(r)].z_hi) for r in risers], rows):
+            under = [s for s, z_hi in seen if abs(s - near) < p.edge_gap_m and abs(z_hi - _height(t)) < p.edge_gap_m]
+            if under:
+                break
+        if under:
+            noses.append(min(under, key=lambda s: abs(s - near)))
+        elif k and -p.edge_gap_m <= near - ext[id(chain[k - 1])].far_edge <= p.edge_gap_m:
+            noses.append(0.5 * (near + ext[id(chain[k - 1])].far_edge))
+        else:
+            noses.append(near)
     for i in range(1, len(chain)):
         run = noses[i + 1] - noses[i] if i + 1 < len(chain) else None
         if run is not None and not p.min_run_m <= run <= p.max_run_m:
@@ -373,6 +404,7 @@ def _parallel_family(planes: list[Plane], coords: list[np.ndarray], p: StairPara
 def extract_stairs(planes: list[Plane], params: StairParams = StairParams()) -> StairModel:
     """The staircase (or its absence, with the reason) among planes in the ground frame."""
     treads, risers = classify(planes, params)
+    classified = {id(pl) for pl in treads + risers}
     treads = _merge_by(treads, _height, params.merge_tol_m)
     axis = _stair_axis(treads, risers)
     risers = _merge_by(risers, lambda r: float(r.centroid @ axis), params.merge_tol_m)
@@ -394,7 +426,8 @@ def extract_stairs(planes: list[Plane], params: StairParams = StairParams()) -> 
 
     best = _ascending(treads, risers, axis, ext, params)
     if score(best)[0] < 2:
-        candidates = [best, _ascending_treads(treads, risers, axis, ext, params),
+        others = [pl for pl in planes if pl.rms_m <= params.max_rms_m and id(pl) not in classified]
+        candidates = [best, _ascending_treads(treads, risers, axis, ext, params, _rows_across(others, axis, params)),
                       _descending(treads, axis, ext, params)]
         best = max(candidates, key=score)
     if not any(s.rise_m is not None for s in best.steps):
