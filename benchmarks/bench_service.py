@@ -74,7 +74,7 @@ def run_layout(raw: dict, seconds: float) -> dict:
     result = {k: s[k] for k in ("run_s", "loop_rate_hz", "jitter_p50_ms", "jitter_p99_ms", "jitter_p999_ms",
                                 "overruns", "missed_deadlines", "missed_fraction", "cycle_work_p50_ms",
                                 "cycle_work_p99_ms", "frame_to_plan_ms", "frame_to_plan_parts_ms", "frames_measured",
-                                "state", "steps_climbed", "realtime")}
+                                "state", "steps_climbed", "realtime", "faults")}
     result["frames_offered"] = int(seconds * 30)
     for name, values in (("latency", svc.perception_latency_ms), ("compute", svc.perception_compute_ms)):
         result[f"perception_{name}_ms_p50"] = _percentile(values, 50)
@@ -108,6 +108,8 @@ def report(results: dict, seconds: float) -> str:
                    f"{_num(r['perception_compute_ms_p99'], '{:.1f}')}; latency p50 "
                    f"{_num(r['perception_latency_ms_p50'], '{:.1f}')} ms, p99 "
                    f"{_num(r['perception_latency_ms_p99'], '{:.1f}')}; {r['state']}, {r['steps_climbed']} steps")
+        for fault in r["faults"]:
+            out.append(f"  FAULT {fault['kind']}: {fault['message']}")
         parts = ", ".join(f"{k} {v:.1f}" for k, v in r["frame_to_plan_parts_ms"].items())
         out.append(f"  frame-to-plan ms: {parts or '-'}")
         out.append(f"  {'; '.join(r['realtime'])}; time stolen by the host (ms): {r['steal_ms']}")
