@@ -21,6 +21,8 @@ import argparse
 import json
 import sys
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -38,11 +40,9 @@ from exo_service.service.run import ExoService
 REPO = Path(__file__).resolve().parents[1]
 LAYOUTS = {
     "separate": {"realtime": True, "loop_cpu": 1, "perception_cpu": 0, "perception_nice": 5, "planner_cpu": 0,
-                 "mocks_cpu": 0,
-                 "keep_cpu_awake": True, "spin_s": 0.0004},
+                 "mocks_cpu": 0, "keep_cpu_awake": True, "spin_s": 0.0004},
     "shared": {"realtime": True, "loop_cpu": 1, "perception_cpu": 1, "perception_nice": 0, "planner_cpu": 0,
-               "mocks_cpu": 0,
-               "keep_cpu_awake": False, "spin_s": 0.0001},
+               "mocks_cpu": 0, "keep_cpu_awake": False, "spin_s": 0.0001},
 }
 TARGETS = {"jitter_p99_ms": 0.3, "jitter_p999_ms": 1.0, "missed_fraction": 1e-4, "frame_to_plan_ms": 50.0}
 
@@ -54,6 +54,54 @@ def steal_ticks() -> dict[str, int]:
         f = line.split()
         if f[0].startswith("cpu") and f[0] != "cpu" and len(f) > 8:
             out[f[0]] = int(f[8])
+    return out
+
+
+def reference(files: list[str], seconds: float) -> dict:
+    """The machine's state in this run: the bare loop (no work, nothing else running) and the pipeline alone.
+
+    The host's load moves every figure of the service runs from one run to the
+    next (the time it steals is printed); these two say how fast and how quiet the
+    VM was, in the same run.
+    """
+    import os
+
+    from exo_service.perception.inputs import load
+    from exo_service.perception.pipeline import measure_depth
+    from exo_service.service.rtloop import FixedRate, make_realtime, restore_scheduling, thread_scheduling
+
+    out: dict = {}
+
+    def bare() -> None:
+        saved = thread_scheduling()
+        out["notes"] = make_realtime(80, LAYOUTS["shared"]["loop_cpu"])
+        loop = FixedRate(500, LAYOUTS["shared"]["spin_s"])
+        loop.start()
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            loop.wait()
+        restore_scheduling(saved)
+        out["loop"] = loop.stats()
+
+    steal0 = steal_ticks()
+    thread = threading.Thread(target=bare)
+    thread.start()
+    thread.join()
+    out["steal_ms"] = {k: (v - steal0.get(k, 0)) * 10 for k, v in steal_ticks().items()}
+    frames = [load(f) for f in files]
+    os.sched_setaffinity(0, {LAYOUTS["shared"]["loop_cpu"]})
+    try:
+        times = []
+        for rep in range(2):
+            for fr in frames:
+                t0 = time.perf_counter()
+                measure_depth(fr.depth_m, fr.intrinsics, pitch_rad=np.deg2rad(52))
+                if rep:  # the first pass warms up
+                    times.append((time.perf_counter() - t0) * 1e3)
+    finally:
+        os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+    out["perception_alone_ms_p50"] = _percentile(times, 50)
+    out["perception_alone_ms_p99"] = _percentile(times, 99)
     return out
 
 
@@ -87,7 +135,7 @@ def _num(v, spec: str) -> str:
     return "-" if v is None else spec.format(v)
 
 
-def report(results: dict, seconds: float) -> str:
+def report(results: dict, seconds: float, ref: dict | None = None) -> str:
     out = [f"## Service: {seconds:.0f} s at 500 Hz, perception on a 30 fps camera, per layout\n",
            "| layout | p50 period err ms | p99 | p99.9 | overruns | missed | frames measured | frame-to-plan ms |",
            "|---|---|---|---|---|---|---|---|"]
@@ -95,6 +143,11 @@ def report(results: dict, seconds: float) -> str:
         out.append(f"| {name} | {r['jitter_p50_ms']:.3f} | {r['jitter_p99_ms']:.3f} | {r['jitter_p999_ms']:.3f} | "
                    f"{r['overruns']} | {100 * r['missed_fraction']:.3f} % | {r['frames_measured']} / "
                    f"{r['frames_offered']} | {_num(r['frame_to_plan_ms'], '{:.1f}')} |")
+    if ref is not None:
+        lp = ref["loop"]
+        out.append(f"| bare loop, {ref['seconds']:.0f} s (reference) | {lp['jitter_p50_ms']:.3f} | "
+                   f"{lp['jitter_p99_ms']:.3f} | {lp['jitter_p999_ms']:.3f} | {lp['overruns']} | "
+                   f"{100 * lp['missed_fraction']:.3f} % | | |")
     out.append("| target | | 0.3 | 1 | | 0.01 % | all | 50 |")
     if "separate" in results and "shared" in results:
         a, b = results["separate"], results["shared"]
@@ -102,6 +155,10 @@ def report(results: dict, seconds: float) -> str:
         for key, label in (("jitter_p99_ms", "p99"), ("jitter_p999_ms", "p99.9"), ("missed_fraction", "missed")):
             ratios.append(f"{label} x{a[key] / b[key]:.1f}" if b[key] else f"{label}: shared has none")
         out.append(f"\nshared against the separate baseline (how many times smaller): {', '.join(ratios)}")
+    if ref is not None:
+        out.append(f"\nreference, same run: the pipeline alone on CPU 1 takes {ref['perception_alone_ms_p50']:.1f} ms "
+                   f"a frame (p99 {ref['perception_alone_ms_p99']:.1f}); the bare loop (SCHED_FIFO, CPU 1, nothing "
+                   f"else running) lost {ref['steal_ms']} ms to the host")
     for name, r in results.items():
         out.append(f"\n{name}: loop cycle work p50 {r['cycle_work_p50_ms']:.3f} ms, p99 {r['cycle_work_p99_ms']:.3f}; "
                    f"perception compute p50 {_num(r['perception_compute_ms_p50'], '{:.1f}')} ms, p99 "
@@ -123,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--frames", type=int, default=30, help="distinct frames (noise seeds) to cycle")
     ap.add_argument("--layout", choices=[*LAYOUTS, "both"], default="both")
+    ap.add_argument("--reference-s", type=float, default=10.0,
+                    help="seconds of the bare loop measured first as this run's reference (0: none)")
     ap.add_argument("--out", default="out/bench_service.json")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override a config key (a TOML value) in every layout, e.g. service.spin_s=0.0002")
@@ -138,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         except tomllib.TOMLDecodeError as exc:
             ap.error(f"--set {item!r}: the value is not TOML: {exc}")
     results = {}
+    ref = None
     with tempfile.TemporaryDirectory() as tmp:
         files = []
         for i in range(args.frames):
@@ -145,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
                            Pose(height_m=1.1, pitch_deg=52), seed=i)
             files.append(str(Path(tmp) / f"f{i:03d}.png"))
             save_depth_png(files[-1], frame.depth_m, frame.intrinsics)
+        if args.reference_s > 0:
+            ref = reference(files, args.reference_s)
+            ref["seconds"] = args.reference_s
         for layout in (LAYOUTS if args.layout == "both" else [args.layout]):
             raw = tomllib.loads((REPO / "config" / "mock.toml").read_text())
             raw["camera"] = {"driver": "replay", "fps": 30, "loop": True, "files": files}
@@ -157,9 +220,9 @@ def main(argv: list[str] | None = None) -> int:
             except ConfigError as exc:
                 ap.error(str(exc))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"seconds": args.seconds, "targets": TARGETS, "layouts": results},
-                                         indent=1, default=float))
-    print(report(results, args.seconds))
+    Path(args.out).write_text(json.dumps({"seconds": args.seconds, "targets": TARGETS, "reference": ref,
+                                          "layouts": results}, indent=1, default=float))
+    print(report(results, args.seconds, ref))
     return 0
 
 
