@@ -1,6 +1,7 @@
 """The service end to end on mock drivers: a climb, and faults that end in a safe hold."""
 
 import json
+import os
 import socket
 import threading
 import time
@@ -238,4 +239,12 @@ def test_keep_awake_needs_a_loop_cpu(tmp_path):
     bad.write_text(text.replace("[service]\n", "[service]\nkeep_cpu_awake = true\n", 1).replace(
         "keep_cpu_awake = false\n", ""))
     with pytest.raises(ConfigError, match="service.keep_cpu_awake: needs service.loop_cpu"):
+        load_config(bad)
+
+
+def test_a_cpu_this_process_cannot_use_is_a_config_error(tmp_path):
+    bad = tmp_path / "bad.toml"
+    beyond = max(os.sched_getaffinity(0)) + 1
+    bad.write_text((REPO / "config" / "mock.toml").read_text().replace("planner_cpu = 0", f"planner_cpu = {beyond}"))
+    with pytest.raises(ConfigError, match=f"bad.toml: service.planner_cpu: CPU {beyond} is not one"):
         load_config(bad)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -109,6 +110,12 @@ def validate_config(raw: dict[str, Any], src: str) -> dict[str, Any]:
                           src)
     if s["keep_cpu_awake"] and s["loop_cpu"] < 0:
         raise ConfigError("service.keep_cpu_awake", "needs service.loop_cpu: the CPU to keep awake", src)
+    usable = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    for key in ("loop_cpu", "perception_cpu", "planner_cpu", "mocks_cpu"):
+        cpu = s[key]
+        if cpu < -1 or (cpu >= 0 and usable is not None and cpu not in usable):
+            raise ConfigError(f"service.{key}", f"CPU {cpu} is not one this process may run on "
+                                                f"(-1 for any, or one of {usable})", src)
     if not 0 <= s["perception_nice"] <= 19:
         raise ConfigError("service.perception_nice", f"must be 0..19, got {s['perception_nice']}", src)
     if not 50 <= s["rate_hz"] <= 2000:
