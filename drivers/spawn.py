@@ -24,13 +24,22 @@ def start_process(proc) -> None:
 
 
 def settle(cpu: int = -1, nice: int = 0) -> str:
-    """In a helper process: lower its priority by ``nice`` and pin it to ``cpu`` (-1: any); what happened."""
+    """In a helper process: lower its priority by ``nice`` and pin it to ``cpu`` (-1: any); what happened.
+
+    A spawned process inherits the CPUs of the thread that started it, which may be
+    pinned; -1 widens it to every CPU the machine has.
+    """
     if nice:
         os.nice(nice)
+    cpus = {cpu} if cpu >= 0 else set(range(os.cpu_count() or 1))
     if cpu < 0:
+        try:
+            os.sched_setaffinity(0, cpus)
+        except (OSError, AttributeError):
+            pass
         return f"nice {nice}, unpinned"
     try:
-        os.sched_setaffinity(0, {cpu})
+        os.sched_setaffinity(0, cpus)
     except (OSError, AttributeError) as exc:
         return f"nice {nice}, not pinned to CPU {cpu}: {exc}"
     return f"nice {nice}, pinned to CPU {cpu}"

@@ -248,3 +248,25 @@ def test_a_cpu_this_process_cannot_use_is_a_config_error(tmp_path):
     bad.write_text((REPO / "config" / "mock.toml").read_text().replace("planner_cpu = 0", f"planner_cpu = {beyond}"))
     with pytest.raises(ConfigError, match=f"bad.toml: service.planner_cpu: CPU {beyond} is not one"):
         load_config(bad)
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs 2 CPUs")
+def test_helper_threads_share_the_loop_cpu_and_helper_processes_keep_theirs(tmp_path):
+    cfg, _ = _config(tmp_path)
+    before = os.sched_getaffinity(0)
+    svc = ExoService(cfg)
+    try:
+        svc.start()
+        assert os.sched_getaffinity(0) == before  # the calling thread is put back
+        helpers = [t for t in threading.enumerate() if t is not threading.main_thread() and t.native_id]
+        assert helpers
+        for t in helpers:
+            assert os.sched_getaffinity(t.native_id) == {cfg["service"]["loop_cpu"]}, t.name
+        # The children settle their CPUs once their interpreters are up.
+        for proc, key in ((svc.perception.proc, "perception_cpu"), (svc.perception.planner, "planner_cpu")):
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline and os.sched_getaffinity(proc.pid) != {cfg["service"][key]}:
+                time.sleep(0.05)
+            assert os.sched_getaffinity(proc.pid) == {cfg["service"][key]}, key
+    finally:
+        svc.stop()

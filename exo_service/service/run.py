@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import os
 import sys
 import threading
 import time
@@ -82,6 +83,20 @@ class ExoService:
             self.sm.go(Mode.HOLD, message)
 
     def start(self) -> None:
+        """Open the devices, telemetry and helper processes. With ``service.loop_cpu`` set, the threads
+        made here (device readers, telemetry) run on the loop's CPU: a thread holding the GIL on a vCPU
+        the host has descheduled would stall the loop for as long (seen: 50 ms, a watchdog fault); on
+        the loop's CPU it runs as soon as the loop waits for the interpreter, and gives it back within
+        the switch interval. The calling thread is put back as it was."""
+        saved = thread_scheduling()
+        if self.cfg["service"]["loop_cpu"] >= 0:
+            os.sched_setaffinity(0, {self.cfg["service"]["loop_cpu"]})
+        try:
+            self._start()
+        finally:
+            restore_scheduling(saved)
+
+    def _start(self) -> None:
         cfg = self.cfg
         scene, walk = mock_scene_and_walk(cfg)
         self.motors, mcfg = make_motors(cfg["motors_raw"], self.can_log, cfg["source"])
