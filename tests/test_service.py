@@ -257,16 +257,36 @@ def test_helper_threads_share_the_loop_cpu_and_helper_processes_keep_theirs(tmp_
     svc = ExoService(cfg)
     try:
         svc.start()
-        assert os.sched_getaffinity(0) == before  # the calling thread is put back
-        helpers = [t for t in threading.enumerate() if t is not threading.main_thread() and t.native_id]
-        assert helpers
+        assert os.sched_getaffinity(0) == before  # the calling thread is left alone
+        helpers = [t for t in threading.enumerate() if t.name in ("telemetry", "imu-reader")]
+        assert len(helpers) == 2, threading.enumerate()
         for t in helpers:
             assert os.sched_getaffinity(t.native_id) == {cfg["service"]["loop_cpu"]}, t.name
+            assert os.sched_getscheduler(t.native_id) & ~os.SCHED_RESET_ON_FORK == os.SCHED_OTHER  # realtime off
         # The children settle their CPUs once their interpreters are up.
         for proc, key in ((svc.perception.proc, "perception_cpu"), (svc.perception.planner, "planner_cpu")):
             deadline = time.monotonic() + 20
             while time.monotonic() < deadline and os.sched_getaffinity(proc.pid) != {cfg["service"][key]}:
                 time.sleep(0.05)
             assert os.sched_getaffinity(proc.pid) == {cfg["service"][key]}, key
+    finally:
+        svc.stop()
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2 or os.geteuid() != 0, reason="needs 2 CPUs and SCHED_FIFO (root)")
+def test_with_realtime_the_helper_threads_run_fifo_below_the_loop(tmp_path):
+    cfg, _ = _config(tmp_path)
+    cfg["service"]["realtime"] = True
+    svc = ExoService(cfg)
+    try:
+        svc.start()
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the calling thread is left alone
+        helpers = [t for t in threading.enumerate() if t.name in ("telemetry", "imu-reader")]
+        assert len(helpers) == 2, threading.enumerate()
+        for t in helpers:
+            assert os.sched_getscheduler(t.native_id) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO, t.name
+            assert os.sched_getparam(t.native_id).sched_priority == cfg["service"]["rt_priority"] - 10
+        for proc in (svc.perception.proc, svc.perception.planner):
+            assert os.sched_getscheduler(proc.pid) == os.SCHED_OTHER
     finally:
         svc.stop()

@@ -83,18 +83,32 @@ class ExoService:
             self.sm.go(Mode.HOLD, message)
 
     def start(self) -> None:
-        """Open the devices, telemetry and helper processes. With ``service.loop_cpu`` set, the threads
-        made here (device readers, telemetry) run on the loop's CPU: a thread holding the GIL on a vCPU
-        the host has descheduled would stall the loop for as long (seen: 50 ms, a watchdog fault); on
-        the loop's CPU it runs as soon as the loop waits for the interpreter, and gives it back within
-        the switch interval. The calling thread is put back as it was."""
-        saved = thread_scheduling()
-        if self.cfg["service"]["loop_cpu"] >= 0:
-            os.sched_setaffinity(0, {self.cfg["service"]["loop_cpu"]})
-        try:
-            self._start()
-        finally:
-            restore_scheduling(saved)
+        """Open the devices, telemetry and helper processes, and place the helper threads made here.
+
+        Those threads (device readers, telemetry) share the interpreter with the
+        loop, which waits whenever one of them holds it. With ``service.loop_cpu``
+        set they run on the loop's CPU: one holding the GIL on a vCPU the host had
+        descheduled stalled the loop for as long (a 50 ms watchdog fault in a bench
+        run). With ``service.realtime`` they run SCHED_FIFO 10 below the loop, so that
+        a process sharing the CPU (perception) cannot keep one from giving it back.
+        """
+        s = self.cfg["service"]
+        before = set(threading.enumerate())
+        self._start()
+        made = [t for t in threading.enumerate() if t not in before and t.native_id]
+        helpers = max(1, s["rt_priority"] - 10)
+        for t in made:
+            try:
+                if s["loop_cpu"] >= 0:
+                    os.sched_setaffinity(t.native_id, {s["loop_cpu"]})
+                if s["realtime"]:
+                    os.sched_setscheduler(t.native_id, os.SCHED_FIFO, os.sched_param(helpers))
+            except OSError as exc:
+                log.info("helper thread %s keeps its scheduling: %s", t.name, exc)
+        if made:
+            log.info("helper threads %s: %s%s", ", ".join(t.name for t in made),
+                     f"CPU {s['loop_cpu']}" if s["loop_cpu"] >= 0 else "any CPU",
+                     f", SCHED_FIFO {helpers}" if s["realtime"] else "")
 
     def _start(self) -> None:
         cfg = self.cfg
