@@ -290,3 +290,15 @@ def test_with_realtime_the_helper_threads_run_fifo_below_the_loop(tmp_path):
             assert os.sched_getscheduler(proc.pid) == os.SCHED_OTHER
     finally:
         svc.stop()
+
+
+def test_a_staircase_the_gait_refuses_is_a_fault_not_a_climb(tmp_path):
+    # Treads of 200 mm leave no room for the 180 mm foot and its margins: the planner refuses step 1.
+    cfg, port = _config(tmp_path)
+    cfg["scene"]["run_mm"] = 200
+    summary, log, seen = _run(cfg, tmp_path, 12.0, None, port)
+    assert summary["state"] == "hold" and summary["steps_climbed"] == 0, summary["faults"]
+    assert any(f["kind"] == "gait" and "step 1 refused" in f["message"] for f in summary["faults"]), summary["faults"]
+    assert not any(b == "climbing" for _, a, b in summary["transitions"]), summary["transitions"]
+    assert seen and any("refused" in " ".join(s["faults"]) for s in seen), seen[-1:]
+    _check_bus_is_safe(summary, log, cfg)
