@@ -4,15 +4,14 @@ The frames are rendered before the run and replayed at 30 fps (the replay driver
 rendering them live would take most of a core by itself. The motors and the IMU
 are the mocks of config/mock.toml, in their process on CPU 0.
 
-Two layouts of the loop's CPU (1) and perception, run one after the other:
-- ``separate`` (the baseline): perception alone on CPU 0, the loop's CPU kept awake
+Two layouts of the loop's CPU (1) and perception, run one after the other, after
+this run's reference (the bare loop, the pipeline alone: see :func:`reference`):
+- ``separate`` (the baseline): perception on CPU 0 with the mocks and the planner, the loop's CPU kept awake
   (rtloop.KeepAwake) and spinning 0.4 ms before each deadline;
 - ``shared``: perception on the loop's CPU at nice 0 under the SCHED_FIFO loop, so
-  the loop preempts it at once and CPU 0 stays nearly idle. On this VM the host
-  takes time from one vCPU while the other is busy; a second busy vCPU, not the
-  work on the loop's own, is what costs the loop its worst periods.
-The shared layout needs SCHED_FIFO (root or CAP_SYS_NICE); without it perception
-and the loop would share the CPU as equals, and the bench says so.
+  the loop preempts it at once and CPU 0 keeps only the mocks and the planner. On
+  this VM the host takes time from one vCPU while the other is busy.
+Both need SCHED_FIFO (root or CAP_SYS_NICE); the report says when it was refused.
 """
 
 from __future__ import annotations
