@@ -183,6 +183,16 @@ def test_cli_rejects_a_bad_config(tmp_path, capsys):
     assert "imu.prot: unknown key" in capsys.readouterr().err
 
 
+def test_cli_refuses_an_output_it_could_not_write_before_running(tmp_path, capsys):
+    from exo_service.cli.service import main
+
+    t0 = time.monotonic()
+    missing = tmp_path / "no-such-dir" / "summary.json"
+    assert main(["run", "--config", str(REPO / "config" / "mock.toml"), "--summary-json", str(missing)]) == 2
+    assert f"--summary-json {missing}: cannot write in" in capsys.readouterr().err
+    assert time.monotonic() - t0 < 5  # no service was started
+
+
 def test_climb_waits_for_a_command_when_configured(tmp_path):
     import zenoh
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 
@@ -20,11 +21,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"exo-service: {exc}", file=sys.stderr)
         return 2
+    for flag, path in (("--summary-json", args.summary_json), ("--can-log", args.can_log)):
+        # Checked before the run, not found out after it.
+        if path and not os.access(os.path.dirname(os.path.abspath(path)), os.W_OK):
+            print(f"exo-service: {flag} {path}: cannot write in {os.path.dirname(os.path.abspath(path))}",
+                  file=sys.stderr)
+            return 2
     summary = run_service(cfg, args.duration, args.can_log)
     text = json.dumps(summary, indent=1, default=float)
     if args.summary_json:
-        with open(args.summary_json, "w") as f:
+        # Whole or not at all: a reader never sees half a summary.
+        tmp = f"{args.summary_json}.tmp-{os.getpid()}"
+        with open(tmp, "w") as f:
             f.write(text)
+        os.replace(tmp, args.summary_json)
     brief = {k: summary[k] for k in ("run_s", "loop_rate_hz", "jitter_p50_ms", "jitter_p99_ms", "overruns",
                                      "state", "steps_climbed", "stairs", "scene", "frame_to_plan_ms")}
     brief["faults"] = [f["message"] for f in summary["faults"]]
