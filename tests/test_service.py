@@ -243,6 +243,18 @@ def test_step_plans_join_and_later_steps_follow_the_newest_measurement(tmp_path)
     assert np.allclose(one.qd[-1], 0.0, atol=1e-3) and np.allclose(two.qd[0], 0.0, atol=1e-3)
 
 
+def test_a_climb_of_several_steps_is_never_planned_on_a_guessed_run():
+    from exo_service.gait.kinematics import GaitError
+    from exo_service.service.planner_worker import gait_params, plan_step
+
+    params = gait_params(load_config(REPO / "config" / "mock.toml"))
+    unmeasured = {"riser_height_mm": 150.0, "tread_depth_mm": None, "steps": [{"rise_mm": 150.0, "run_mm": None}],
+                  "distance_to_first_step_mm": 350.0, "direction": "ascending"}
+    with pytest.raises(GaitError, match="tread depth was not measured"):
+        plan_step(1, 2, unmeasured, params)
+    assert plan_step(1, 1, unmeasured, params).duration > 0  # one step onto a landing needs no run
+
+
 def test_keep_awake_needs_a_loop_cpu(tmp_path):
     bad = tmp_path / "bad.toml"
     text = (REPO / "config" / "mock.toml").read_text().replace("loop_cpu = 1", "loop_cpu = -1")

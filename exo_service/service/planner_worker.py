@@ -53,14 +53,19 @@ def plan_step(step: int, count: int, latest: dict, params):
     rise when measured. A later step starts where the previous one left the feet
     (its landing point on the tread), and takes the rise and run of ``latest``, the
     newest confirmed measurement: the camera has moved on by then, so which riser
-    its first entry is would be a guess, but the staircase's medians are not.
+    its first entry is would be a guess, but the staircase's medians are not. A climb
+    of more than one step needs the run: unmeasured, the step is refused.
     Steps end with the feet together and the legs straight, so consecutive plans join.
     """
+    from exo_service.gait.kinematics import GaitError
     from exo_service.gait.planner import landing_offset_m, plan_stairs
     from exo_service.gait.stairs import StairSpec
 
     rise = latest["riser_height_mm"] / 1000.0
-    run = (latest["tread_depth_mm"] or 280.0) / 1000.0
+    if latest["tread_depth_mm"] is None and count > 1:
+        # Where the next riser stands decides where the foot may land: never a guess.
+        raise GaitError(f"the tread depth was not measured, and the climb has {count} steps")
+    run = (latest["tread_depth_mm"] or 0.0) / 1000.0
     if step == 1:
         first = latest["steps"][0] if latest["steps"] else {}
         rise = (first.get("rise_mm") or rise * 1000.0) / 1000.0
