@@ -14,22 +14,22 @@ import numpy as np
 log = logging.getLogger("exo.loop")
 
 
-def make_realtime(priority: int, cpu: int) -> list[str]:
-    """Pin and raise this thread when configured and permitted; the log lines say what happened."""
+def make_realtime(priority: int, cpu: int, tid: int = 0, who: str = "loop") -> list[str]:
+    """Pin and raise thread ``tid`` (0: this one) when configured and permitted; the log lines say what happened."""
     notes = []
     if cpu >= 0:
         try:
-            os.sched_setaffinity(0, {cpu})
-            notes.append(f"loop pinned to CPU {cpu}")
+            os.sched_setaffinity(tid, {cpu})
+            notes.append(f"{who} pinned to CPU {cpu}")
         except (OSError, AttributeError) as exc:
-            notes.append(f"loop not pinned to CPU {cpu}: {exc}")
+            notes.append(f"{who} not pinned to CPU {cpu}: {exc}")
     if priority > 0:
         try:
             # Reset on fork: a process spawned from this thread starts SCHED_OTHER, never above the loop.
-            os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
-            notes.append(f"loop runs SCHED_FIFO at priority {priority}")
+            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+            notes.append(f"{who} runs SCHED_FIFO at priority {priority}")
         except (OSError, AttributeError) as exc:
-            notes.append(f"loop stays SCHED_OTHER (SCHED_FIFO {priority} refused: {exc})")
+            notes.append(f"{who} stays SCHED_OTHER (SCHED_FIFO {priority} refused: {exc})")
     for n in notes:
         log.info(n)
     return notes

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import gc
 import logging
-import os
 import sys
 import threading
 import time
@@ -95,20 +94,10 @@ class ExoService:
         s = self.cfg["service"]
         before = set(threading.enumerate())
         self._start()
-        made = [t for t in threading.enumerate() if t not in before and t.native_id]
-        helpers = max(1, s["rt_priority"] - 10)
-        for t in made:
-            try:
-                if s["loop_cpu"] >= 0:
-                    os.sched_setaffinity(t.native_id, {s["loop_cpu"]})
-                if s["realtime"]:
-                    os.sched_setscheduler(t.native_id, os.SCHED_FIFO, os.sched_param(helpers))
-            except OSError as exc:
-                log.info("helper thread %s keeps its scheduling: %s", t.name, exc)
-        if made:
-            log.info("helper threads %s: %s%s", ", ".join(t.name for t in made),
-                     f"CPU {s['loop_cpu']}" if s["loop_cpu"] >= 0 else "any CPU",
-                     f", SCHED_FIFO {helpers}" if s["realtime"] else "")
+        helpers = max(1, s["rt_priority"] - 10) if s["realtime"] else 0
+        for t in threading.enumerate():
+            if t not in before and t.native_id:
+                make_realtime(helpers, s["loop_cpu"], t.native_id, f"thread {t.name}")
 
     def _start(self) -> None:
         cfg = self.cfg
