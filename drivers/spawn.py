@@ -23,23 +23,16 @@ def start_process(proc) -> None:
                 os.environ[k] = v
 
 
-def settle(cpu: int = -1, nice: int = 0) -> str:
-    """In a helper process: lower its priority by ``nice`` and pin it to ``cpu`` (-1: any); what happened.
+def settle(cpu: int = -1, nice: int = 0) -> None:
+    """In a helper process: lower its priority by ``nice`` and pin it to ``cpu`` (-1: any CPU).
 
     A spawned process inherits the CPUs of the thread that started it, which may be
-    pinned; -1 widens it to every CPU the machine has.
+    pinned; -1 widens it to every CPU the machine has. The service's configuration
+    has already checked that ``cpu`` is one this process may use.
     """
     if nice:
         os.nice(nice)
-    cpus = {cpu} if cpu >= 0 else set(range(os.cpu_count() or 1))
-    if cpu < 0:
-        try:
-            os.sched_setaffinity(0, cpus)
-        except (OSError, AttributeError):
-            pass
-        return f"nice {nice}, unpinned"
     try:
-        os.sched_setaffinity(0, cpus)
-    except (OSError, AttributeError) as exc:
-        return f"nice {nice}, not pinned to CPU {cpu}: {exc}"
-    return f"nice {nice}, pinned to CPU {cpu}"
+        os.sched_setaffinity(0, {cpu} if cpu >= 0 else set(range(os.cpu_count() or 1)))
+    except (OSError, AttributeError):
+        pass  # no affinity here (not Linux): the helper runs where the OS puts it
