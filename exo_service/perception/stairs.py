@@ -340,10 +340,11 @@ def _ascending_treads(treads: list[Plane], risers: list[Plane], axis: np.ndarray
             under = [s for s, z_hi in seen if abs(s - near) < p.edge_gap_m and abs(z_hi - _height(t)) < p.edge_gap_m]
             if under:
                 break
+        below = ext[id(chain[k - 1])].far_edge if k else None
         if under:
             noses.append(min(under, key=lambda s: abs(s - near)))
-        elif k and -p.edge_gap_m <= near - ext[id(chain[k - 1])].far_edge <= p.edge_gap_m:
-            noses.append(0.5 * (near + ext[id(chain[k - 1])].far_edge))
+        elif below is not None and abs(near - below) <= p.edge_gap_m:
+            noses.append(0.5 * (near + below))
         else:
             noses.append(near)
     for i in range(1, len(chain)):
