@@ -6,9 +6,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
 
 from .kinematics import GaitError, Leg
+from .pchip import Pchip
 from .quintic import rest_to_rest
 
 JOINTS = ("left_hip", "left_knee", "right_hip", "right_knee")
@@ -39,11 +39,11 @@ class Phase:
     label_start: str = ""
     label_end: str = ""
     t_start: float = 0.0
-    coeffs: list = field(init=False)
+    coeffs: Pchip = field(init=False)
 
     def __post_init__(self) -> None:
         # Monotone between way-points: never overshoots one (a straight knee must not bend past 0).
-        self.coeffs = PchipInterpolator(self.knots, self.waypoints, axis=0)
+        self.coeffs = Pchip(self.knots, self.waypoints)
 
     @property
     def q_start(self) -> np.ndarray:
@@ -56,19 +56,24 @@ class Phase:
     def path(self, u, derivative: int = 0) -> np.ndarray:
         """q(u) (or its first or second derivative in u), (len(u), 4)."""
         u = np.clip(np.atleast_1d(np.asarray(u, float)), 0.0, 1.0)
-        return self.coeffs(u, derivative) if derivative else self.coeffs(u)
+        return self.coeffs(u, derivative)
 
     def joints(self, s, derivative: int = 0) -> np.ndarray:
         """Joint angles (or rates, accelerations) at phase-local times ``s``, (len(s), 4)."""
+        return self.motion(s, derivative)[derivative]
+
+    def motion(self, s, upto: int = 1) -> list[np.ndarray]:
+        """[angles, rates, accelerations][:upto + 1] at phase-local times ``s``, each (len(s), 4)."""
         tau = np.clip(np.atleast_1d(np.asarray(s, float)) / self.duration, 0.0, 1.0)
-        u = rest_to_rest(tau)
-        if derivative == 0:
-            return self.path(u)
-        du = rest_to_rest(tau, 1) / self.duration
-        if derivative == 1:
-            return self.path(u, 1) * du[:, None]
-        ddu = rest_to_rest(tau, 2) / self.duration**2
-        return self.path(u, 2) * (du**2)[:, None] + self.path(u, 1) * ddu[:, None]
+        q_u = self.coeffs.derivatives(rest_to_rest(tau), upto)
+        out = [q_u[0]]
+        if upto >= 1:
+            du = rest_to_rest(tau, 1) / self.duration
+            out.append(q_u[1] * du[:, None])
+        if upto == 2:
+            ddu = rest_to_rest(tau, 2) / self.duration**2
+            out.append(q_u[2] * (du**2)[:, None] + q_u[1] * ddu[:, None])
+        return out
 
     def cartesian(self, s, leg: Leg, q: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
         """Hip (n, 2) and feet {'left', 'right': (n, 2)} at phase-local times ``s`` (``q``: the joints there)."""
@@ -144,8 +149,7 @@ class GaitPlan:
         n = int(math.floor(t0 * params.rate_hz + 1e-9)) + 1
         plan = cls(np.arange(n) / params.rate_hz, np.empty((n, 4)), np.empty((n, 4)), phases, params, spec)
         for ph, sel, s in plan._phase_samples():
-            plan.q[sel] = ph.joints(s)
-            plan.qd[sel] = ph.joints(s, 1)
+            plan.q[sel], plan.qd[sel] = ph.motion(s, 1)
         plan.check_limits()
         return plan
 
