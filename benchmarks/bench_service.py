@@ -9,8 +9,9 @@ this run's reference (the bare loop, the pipeline alone: see :func:`reference`):
 - ``separate`` (the baseline): perception on CPU 0 with the mocks and the planner, the loop's CPU kept awake
   (rtloop.KeepAwake) and spinning 0.4 ms before each deadline;
 - ``shared``: perception on the loop's CPU at nice 0 under the SCHED_FIFO loop, so
-  the loop preempts it at once and CPU 0 keeps only the mocks and the planner. On
-  this VM the host takes time from one vCPU while the other is busy.
+  the loop preempts it at once and CPU 0 keeps only the mocks and the planner; the
+  loop's CPU kept awake too (between frames perception leaves it idle, and a halted
+  vCPU wakes late: the bare loop's p99.9 falls from about 1.1 ms to 0.3 ms awake).
 Both need SCHED_FIFO (root or CAP_SYS_NICE); the report says when it was refused.
 """
 
@@ -41,7 +42,7 @@ LAYOUTS = {
     "separate": {"realtime": True, "loop_cpu": 1, "perception_cpu": 0, "perception_nice": 5, "planner_cpu": 0,
                  "mocks_cpu": 0, "keep_cpu_awake": True, "spin_s": 0.0004},
     "shared": {"realtime": True, "loop_cpu": 1, "perception_cpu": 1, "perception_nice": 0, "planner_cpu": 0,
-               "mocks_cpu": 0, "keep_cpu_awake": False, "spin_s": 0.0001},
+               "mocks_cpu": 0, "keep_cpu_awake": True, "spin_s": 0.0001},
 }
 TARGETS = {"jitter_p99_ms": 0.3, "jitter_p999_ms": 1.0, "missed_fraction": 1e-4, "frame_to_plan_ms": 50.0}
 
@@ -57,7 +58,8 @@ def steal_ticks() -> dict[str, int]:
 
 
 def reference(files: list[str], seconds: float) -> dict:
-    """The machine's state in this run: the bare loop (no work, nothing else running) and the pipeline alone.
+    """The machine's state in this run: the bare loop (no work, nothing else running; its CPU left to halt
+    between cycles, then kept awake) and the pipeline alone.
 
     The host's load moves every figure of the service runs from one run to the
     next (the time it steals is printed); these two say how fast and how quiet the
@@ -67,25 +69,31 @@ def reference(files: list[str], seconds: float) -> dict:
 
     from exo_service.perception.inputs import load
     from exo_service.perception.pipeline import measure_depth
-    from exo_service.service.rtloop import FixedRate, make_realtime, restore_scheduling, thread_scheduling
+    from exo_service.service.rtloop import FixedRate, KeepAwake, make_realtime, restore_scheduling, thread_scheduling
 
     out: dict = {}
 
-    def bare() -> None:
+    def bare(key: str, awake: bool) -> None:
         saved = thread_scheduling()
         out["notes"] = make_realtime(80, LAYOUTS["shared"]["loop_cpu"])
         loop = FixedRate(500, LAYOUTS["shared"]["spin_s"])
+        keeper = KeepAwake(LAYOUTS["shared"]["loop_cpu"], loop.spin_until) if awake else None
+        if keeper is not None:
+            out["notes"].append(keeper.start())
         loop.start()
         end = time.perf_counter() + seconds
         while time.perf_counter() < end:
             loop.wait()
+        if keeper is not None:
+            keeper.stop()
         restore_scheduling(saved)
-        out["loop"] = loop.stats()
+        out[key] = loop.stats()
 
     steal0 = steal_ticks()
-    thread = threading.Thread(target=bare)
-    thread.start()
-    thread.join()
+    for key, awake in (("loop", False), ("loop_awake", True)):
+        thread = threading.Thread(target=bare, args=(key, awake))
+        thread.start()
+        thread.join()
     out["steal_ms"] = {k: (v - steal0.get(k, 0)) * 10 for k, v in steal_ticks().items()}
     frames = [load(f) for f in files]
     os.sched_setaffinity(0, {LAYOUTS["shared"]["loop_cpu"]})
@@ -143,10 +151,11 @@ def report(results: dict, seconds: float, ref: dict | None = None) -> str:
                    f"{r['overruns']} | {100 * r['missed_fraction']:.3f} % | {r['frames_measured']} / "
                    f"{r['frames_offered']} | {_num(r['frame_to_plan_ms'], '{:.1f}')} |")
     if ref is not None:
-        lp = ref["loop"]
-        out.append(f"| bare loop, {ref['seconds']:.0f} s (reference) | {lp['jitter_p50_ms']:.3f} | "
-                   f"{lp['jitter_p99_ms']:.3f} | {lp['jitter_p999_ms']:.3f} | {lp['overruns']} | "
-                   f"{100 * lp['missed_fraction']:.3f} % | | |")
+        for key, how in (("loop", ""), ("loop_awake", ", CPU kept awake")):
+            lp = ref[key]
+            out.append(f"| bare loop{how}, {ref['seconds']:.0f} s (reference) | {lp['jitter_p50_ms']:.3f} | "
+                       f"{lp['jitter_p99_ms']:.3f} | {lp['jitter_p999_ms']:.3f} | {lp['overruns']} | "
+                       f"{100 * lp['missed_fraction']:.3f} % | | |")
     out.append("| target | | 0.3 | 1 | | 0.01 % | all | 50 |")
     if "separate" in results and "shared" in results:
         a, b = results["separate"], results["shared"]
@@ -156,7 +165,7 @@ def report(results: dict, seconds: float, ref: dict | None = None) -> str:
         out.append(f"\nshared against the separate baseline (how many times smaller): {', '.join(ratios)}")
     if ref is not None:
         out.append(f"\nreference, same run: the pipeline alone on CPU 1 takes {ref['perception_alone_ms_p50']:.1f} ms "
-                   f"a frame (p99 {ref['perception_alone_ms_p99']:.1f}); the bare loop (SCHED_FIFO, CPU 1, nothing "
+                   f"a frame (p99 {ref['perception_alone_ms_p99']:.1f}); the bare loops (SCHED_FIFO, CPU 1, nothing "
                    f"else running) lost {ref['steal_ms']} ms to the host")
     for name, r in results.items():
         out.append(f"\n{name}: loop cycle work p50 {r['cycle_work_p50_ms']:.3f} ms, p99 {r['cycle_work_p99_ms']:.3f}; "
