@@ -163,6 +163,12 @@ class ExoService:
         loop = FixedRate(rate, s["spin_s"])
         watchdog = threading.Thread(target=self._watchdog, name="loop-watchdog", daemon=True)
         watchdog.start()
+        # A full collection takes tens of milliseconds: done before this thread outranks the helpers on its CPU
+        # (at SCHED_FIFO it kept the IMU reader off the CPU for 67 ms). Frozen, what is loaded stays out of
+        # collections; with the collector off, the loop never pauses for one.
+        gc.collect()
+        gc.freeze()
+        gc.disable()
         saved_scheduling = thread_scheduling()
         notes = make_realtime(s["rt_priority"] if s["realtime"] else 0, s["loop_cpu"])
         awake = None
@@ -178,9 +184,6 @@ class ExoService:
         sys.setswitchinterval(0.0001)
         decim = max(1, cfg["telemetry"]["decimation"])
         ping_every = max(1, int((self.notifier.watchdog_interval_s() or 0.5) * rate))
-        gc.collect()
-        gc.freeze()
-        gc.disable()
         t_start = time.monotonic()
         loop.start()
         ready_sent = False
