@@ -13,6 +13,8 @@ this run's reference (the bare loop, the pipeline alone: see :func:`reference`):
   loop's CPU kept awake too (between frames perception leaves it idle, and a halted
   vCPU wakes late: the bare loop's p99.9 falls from about 1.1 ms to 0.3 ms awake).
 Both need SCHED_FIFO (root or CAP_SYS_NICE); the report says when it was refused.
+For each layout unbound kernel work (tty input, the IMU's bytes) goes to the CPUs
+perception leaves free, and back afterwards (root; see exo_service.service.workqueue).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ except ModuleNotFoundError:  # Python 3.10
 
 from exo_service.perception.inputs import save_depth_png
 from exo_service.perception.synthetic import Pose, Scene, render
+from exo_service.service import workqueue
 from exo_service.service.config import ConfigError, validate_config
 from exo_service.service.run import ExoService
 
@@ -116,8 +119,28 @@ def _percentile(values, q: float) -> float | None:
     return float(np.percentile(np.asarray(values), q)) if len(values) else None
 
 
-def run_layout(raw: dict, seconds: float) -> dict:
+def place_kernel_work(perception_cpu: int) -> tuple[str | None, str]:
+    """Unbound kernel work onto the CPUs perception leaves free (see exo_service.service.workqueue).
+
+    Returns the mask to restore (None: nothing changed) and what was done.
+    """
+    import os
+
+    old = workqueue.CPUMASK.read_text().strip() if workqueue.CPUMASK.exists() else None
+    free = set(range(os.cpu_count() or 1)) - {perception_cpu}
+    if old is None or perception_cpu < 0 or not free:
+        return None, "unbound kernel work left where it was"
+    try:
+        workqueue.CPUMASK.write_text(workqueue.format_cpumask(free))
+    except OSError as exc:
+        return None, f"unbound kernel work left on CPUs {sorted(workqueue.parse_cpumask(old))} ({exc})"
+    return old, f"unbound kernel work on CPUs {sorted(free)}"
+
+
+def run_layout(raw: dict, seconds: float, place_workqueues: bool = True) -> dict:
     cfg = validate_config(raw, "config/mock.toml with the bench's changes")
+    restore, placed = (place_kernel_work(cfg["service"]["perception_cpu"]) if place_workqueues
+                       else (None, "unbound kernel work left where it was (--keep-workqueues)"))
     svc = ExoService(cfg)
     try:
         svc.start()
@@ -126,6 +149,8 @@ def run_layout(raw: dict, seconds: float) -> dict:
         steal = {k: (v - steal0.get(k, 0)) * 10 for k, v in steal_ticks().items()}  # ms at USER_HZ 100
     finally:
         svc.stop()
+        if restore is not None:
+            workqueue.CPUMASK.write_text(restore)
     result = {k: s[k] for k in ("run_s", "loop_rate_hz", "jitter_p50_ms", "jitter_p99_ms", "jitter_p999_ms",
                                 "overruns", "missed_deadlines", "missed_fraction", "cycle_work_p50_ms",
                                 "cycle_work_p99_ms", "frame_to_plan_ms", "frame_to_plan_parts_ms", "frames_measured",
@@ -135,6 +160,7 @@ def run_layout(raw: dict, seconds: float) -> dict:
         result[f"perception_{name}_ms_p50"] = _percentile(values, 50)
         result[f"perception_{name}_ms_p99"] = _percentile(values, 99)
     result["steal_ms"] = steal
+    result["kernel_work"] = placed
     return result
 
 
@@ -177,7 +203,7 @@ def report(results: dict, seconds: float, ref: dict | None = None) -> str:
             out.append(f"  FAULT {fault['kind']}: {fault['message']}")
         parts = ", ".join(f"{k} {v:.1f}" for k, v in r["frame_to_plan_parts_ms"].items())
         out.append(f"  frame-to-plan ms: {parts or '-'}")
-        out.append(f"  {'; '.join(r['realtime'])}; time stolen by the host (ms): {r['steal_ms']}")
+        out.append(f"  {'; '.join(r['realtime'])}; {r['kernel_work']}; time stolen by the host (ms): {r['steal_ms']}")
         if not any("SCHED_FIFO at" in note for note in r["realtime"]):
             out.append("  the loop did not get SCHED_FIFO: this layout's figures mean little without it")
     return "\n".join(out)
@@ -191,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reference-s", type=float, default=10.0,
                     help="seconds of the bare loop measured first as this run's reference (0: none)")
     ap.add_argument("--out", default="out/bench_service.json")
+    ap.add_argument("--keep-workqueues", action="store_true",
+                    help="leave unbound kernel work where it is (by default: on the CPUs perception leaves free)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override a config key (a TOML value) in every layout, e.g. service.spin_s=0.0002")
     args = ap.parse_args(argv)
@@ -224,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
             for section, name, value in overrides:
                 raw.setdefault(section, {})[name] = value
             try:
-                results[layout] = run_layout(raw, args.seconds)
+                results[layout] = run_layout(raw, args.seconds, not args.keep_workqueues)
             except ConfigError as exc:
                 ap.error(str(exc))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

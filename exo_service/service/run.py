@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import os
 import sys
 import threading
 import time
@@ -16,6 +17,7 @@ from drivers.factory import make_imu, make_motors
 from drivers.lifecycle import DriverError
 from exo_service.gait.plan import JOINTS
 
+from . import workqueue
 from .notify import Notifier
 from .perception_worker import PerceptionProcess
 from .rtloop import FixedRate, KeepAwake, make_realtime, restore_scheduling, thread_scheduling
@@ -171,6 +173,10 @@ class ExoService:
         gc.disable()
         saved_scheduling = thread_scheduling()
         notes = make_realtime(s["rt_priority"] if s["realtime"] else 0, s["loop_cpu"])
+        kernel_work = workqueue.note(s["perception_cpu"], workqueue.unbound_cpus(), os.cpu_count() or 1)
+        if kernel_work:
+            log.warning(kernel_work)
+            notes.append(kernel_work)
         awake = None
         if not loop.gil_free_spin:
             notes.append("the loop spins holding the GIL (numba's GIL-free spin is unavailable)")
