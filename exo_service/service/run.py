@@ -50,6 +50,7 @@ class ExoService:
         self.faults: list[dict] = []
         self.telemetry = None
         self.rig = None  # the mock devices' process, when the config asks for mocks
+        self._loop: FixedRate | None = None  # made in start(), before the threads that share the interpreter
         self.imu = self.motors = None
         self.perception: PerceptionProcess | None = None
         self.plan_t0 = 0.0
@@ -94,6 +95,9 @@ class ExoService:
         a process sharing the CPU (perception) cannot keep one from giving it back.
         """
         s = self.cfg["service"]
+        # Compiling the loop's GIL-free spin holds the interpreter for about 0.2 s: before the device readers
+        # start, which it kept from their bytes (an IMU gap of 177 ms at the start of a bench run).
+        self._loop = FixedRate(s["rate_hz"], s["spin_s"])
         before = set(threading.enumerate())
         self._start()
         helpers = max(1, s["rt_priority"] - 10) if s["realtime"] else 0
@@ -162,7 +166,8 @@ class ExoService:
         rate = s["rate_hz"]
         dt = 1.0 / rate
         duration = duration_s if duration_s is not None else s["duration_s"]
-        loop = FixedRate(rate, s["spin_s"])
+        loop = self._loop if self._loop is not None else FixedRate(rate, s["spin_s"])
+        self._loop = None  # a second run starts from a fresh loop
         watchdog = threading.Thread(target=self._watchdog, name="loop-watchdog", daemon=True)
         watchdog.start()
         # A full collection takes tens of milliseconds: done before this thread outranks the helpers on its CPU
