@@ -319,8 +319,10 @@ def test_a_staircase_the_gait_refuses_is_a_fault_not_a_climb(tmp_path):
     cfg, port = _config(tmp_path)
     cfg["scene"]["run_mm"] = 200
     summary, log, seen = _run(cfg, tmp_path, 12.0, None, port)
-    assert summary["state"] == "hold" and summary["steps_climbed"] == 0, summary["faults"]
-    assert any(f["kind"] == "gait" and "step 1 refused" in f["message"] for f in summary["faults"]), summary["faults"]
+    # What was measured and when, for a failure to say which frames the refusal came from.
+    said = (summary["faults"], summary["stairs"], summary["transitions"])
+    assert summary["state"] == "hold" and summary["steps_climbed"] == 0, said
+    assert any(f["kind"] == "gait" and "step 1 refused" in f["message"] for f in summary["faults"]), said
     assert not any(b == "climbing" for _, a, b in summary["transitions"]), summary["transitions"]
     assert seen and any("refused" in " ".join(s["faults"]) for s in seen), seen[-1:]
     _check_bus_is_safe(summary, log, cfg)
