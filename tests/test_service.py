@@ -193,6 +193,26 @@ def test_cli_refuses_an_output_it_could_not_write_before_running(tmp_path, capsy
     assert time.monotonic() - t0 < 5  # no service was started
 
 
+def _frame(rise, run, direction="ascending"):
+    return {"detected": True, "direction": direction, "riser_height_mm": rise, "tread_depth_mm": run}
+
+
+def test_fusion_confirms_only_what_every_frame_agrees_on():
+    from exo_service.service.perception_worker import fuse
+
+    agreed = fuse([_frame(150, 280), _frame(152, 281), _frame(151, 279)], 3, 8.0)
+    assert agreed["riser_height_mm"] == 151 and agreed["tread_depth_mm"] == 280
+    assert fuse([_frame(150, None)] * 3, 3, 8.0)["tread_depth_mm"] is None  # never measured: None, not a guess
+    # A tread measured in some frames only is not agreed on: a 200 mm tread once seen as 300 mm must not
+    # pass as their median, 250 mm.
+    assert fuse([_frame(150, None), _frame(150, 300), _frame(150, 200)], 3, 8.0) is None
+    assert fuse([_frame(150, 280), _frame(150, None), _frame(150, 281)], 3, 8.0) is None
+    assert fuse([_frame(150, 280), _frame(150, 300), _frame(151, 280)], 3, 8.0) is None
+    assert fuse([_frame(150, 280), _frame(170, 280), _frame(151, 280)], 3, 8.0) is None
+    assert fuse([_frame(150, 280), _frame(150, 280, "descending"), _frame(150, 280)], 3, 8.0) is None
+    assert fuse([_frame(150, 280)] * 2, 3, 8.0) is None
+
+
 def test_climb_waits_for_a_command_when_configured(tmp_path):
     import zenoh
 

@@ -18,19 +18,24 @@ from drivers.spawn import settle, start_process
 
 
 def fuse(history: list[dict], frames: int, tolerance_mm: float) -> dict | None:
-    """The staircase once the last ``frames`` detections agree within ``tolerance_mm``, else None."""
+    """The staircase once the last ``frames`` detections agree within ``tolerance_mm``, else None.
+
+    They agree on the direction and the rise, and on the tread depth: measured in
+    every one of them, or in none (then it is None). A depth measured in some only
+    is not agreed on: its median could be a value no frame saw.
+    """
     recent = history[-frames:]
     if len(recent) < frames or not all(h["detected"] for h in recent):
         return None
     if len({h["direction"] for h in recent}) != 1:
         return None
     rises = np.array([h["riser_height_mm"] for h in recent], dtype=float)
-    runs = np.array([h["tread_depth_mm"] if h["tread_depth_mm"] is not None else np.nan for h in recent])
-    if np.ptp(rises) > tolerance_mm or (np.all(np.isfinite(runs)) and np.ptp(runs) > tolerance_mm):
+    runs = [h["tread_depth_mm"] for h in recent if h["tread_depth_mm"] is not None]
+    if np.ptp(rises) > tolerance_mm or len(runs) not in (0, len(recent)) or (runs and np.ptp(runs) > tolerance_mm):
         return None
     out = dict(recent[-1])
     out["riser_height_mm"] = float(np.median(rises))
-    out["tread_depth_mm"] = float(np.nanmedian(runs)) if np.any(np.isfinite(runs)) else None
+    out["tread_depth_mm"] = float(np.median(runs)) if runs else None
     return out
 
 
