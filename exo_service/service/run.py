@@ -180,7 +180,8 @@ class ExoService:
         notes = make_realtime(s["rt_priority"] if s["realtime"] else 0, s["loop_cpu"])
         kernel_work = workqueue.note(s["perception_cpu"], workqueue.unbound_cpus(), os.cpu_count() or 1)
         if kernel_work:
-            log.warning(kernel_work)
+            # A warning where timing is meant to hold (realtime); on a demo machine, a note.
+            log.log(logging.WARNING if s["realtime"] else logging.INFO, kernel_work)
             notes.append(kernel_work)
         awake = None
         if not loop.gil_free_spin:
