@@ -153,8 +153,8 @@ def run_layout(raw: dict, seconds: float, place_workqueues: bool = True) -> dict
             workqueue.CPUMASK.write_text(restore)
     result = {k: s[k] for k in ("run_s", "loop_rate_hz", "jitter_p50_ms", "jitter_p99_ms", "jitter_p999_ms",
                                 "overruns", "missed_deadlines", "missed_fraction", "cycle_work_p50_ms",
-                                "cycle_work_p99_ms", "frame_to_plan_ms", "frame_to_plan_parts_ms", "frames_measured",
-                                "state", "steps_climbed", "realtime", "faults")}
+                                "cycle_work_p99_ms", "frame_to_plan_ms", "frame_to_plan_parts_ms", "planning_ms",
+                                "frames_measured", "state", "steps_climbed", "realtime", "faults")}
     result["frames_offered"] = int(seconds * 30)
     for name, values in (("latency", svc.perception_latency_ms), ("compute", svc.perception_compute_ms)):
         result[f"perception_{name}_ms_p50"] = _percentile(values, 50)
@@ -202,7 +202,8 @@ def report(results: dict, seconds: float, ref: dict | None = None) -> str:
         for fault in r["faults"]:
             out.append(f"  FAULT {fault['kind']}: {fault['message']}")
         parts = ", ".join(f"{k} {v:.1f}" for k, v in r["frame_to_plan_parts_ms"].items())
-        out.append(f"  frame-to-plan ms: {parts or '-'}")
+        out.append(f"  frame-to-plan ms: {parts or '-'}; planning ms per step: "
+                   f"{', '.join(f'{k}: {v:.1f}' for k, v in r['planning_ms'].items()) or '-'}")
         out.append(f"  {'; '.join(r['realtime'])}; {r['kernel_work']}; time stolen by the host (ms): {r['steal_ms']}")
         if not any("SCHED_FIFO at" in note for note in r["realtime"]):
             out.append("  the loop did not get SCHED_FIFO: this layout's figures mean little without it")

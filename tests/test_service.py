@@ -112,6 +112,8 @@ def test_climb_completes_and_measures_the_scene(tmp_path):
     assert summary["loop_rate_hz"] == pytest.approx(500, rel=0.01)
     assert isinstance(summary["can_frames_dropped"], int)  # the exo_unix bus counts them
     assert summary["frame_to_plan_ms"] == pytest.approx(sum(summary["frame_to_plan_parts_ms"].values()), abs=0.5)
+    assert summary["planning_ms"]["1"] == pytest.approx(summary["frame_to_plan_parts_ms"]["planned"])
+    assert set(summary["planning_ms"]) == {str(k + 1) for k in range(summary["steps_climbed"])}
     _check_bus_is_safe(summary, log, cfg)
     assert seen and seen[-1]["state"] == "finished"
 

@@ -59,6 +59,7 @@ class ExoService:
         self.frame_to_plan_ms: float | None = None
         # Where it went: the frame measured, the plan requested, waiting for the planner, planning.
         self.frame_to_plan_parts_ms: dict[str, float] = {}
+        self.planning_ms: dict[str, float] = {}  # per step, the planner's own time (step 1 once took 3.3 s)
         # The newest measurements' frame-to-result latency and compute time (ms), bounded for long runs.
         self.perception_latency_ms: deque[float] = deque(maxlen=100_000)
         self.perception_compute_ms: deque[float] = deque(maxlen=100_000)
@@ -233,6 +234,7 @@ class ExoService:
                     if res["kind"] == "plan":
                         plan = StepPlan(res)
                         self.step_plans[plan.step] = plan
+                        self.planning_ms[str(plan.step)] = (res["t_done"] - res["t_started"]) * 1e3
                         if plan.step == 1 and self._confirm_frame_t is not None:
                             self.frame_to_plan_ms = (res["t_done"] - self._confirm_frame_t) * 1e3
                             self.frame_to_plan_parts_ms = {
@@ -368,6 +370,7 @@ class ExoService:
                                       for j in joints},
             "encoding_position_range_rad": {str(j.motor_id): [j.ranges.p_min, j.ranges.p_max] for j in joints},
             "frame_to_plan_ms": self.frame_to_plan_ms, "frame_to_plan_parts_ms": self.frame_to_plan_parts_ms,
+            "planning_ms": self.planning_ms,
             "perception_latency_ms_p50": float(np.median(lat)) if lat else None,
             "frames_measured": self.frames_measured,
             "faults": self.faults, "safety": {"clamps": self.safety.clamps, "rate_limits": self.safety.rate_limits},
