@@ -24,7 +24,7 @@ SERVICE_KEYS: dict[str, dict[str, Key]] = {
         "rt_priority": Key(int, 80, "SCHED_FIFO priority"),
         "loop_cpu": Key(int, -1, "pin the loop to this CPU (-1: no pinning)"),
         "perception_cpu": Key(int, -1, "pin the perception process to this CPU (-1: no pinning)"),
-        "perception_nice": Key(int, 5, "nice increment of the perception and planner processes (0..19)"),
+        "perception_nice": Key(int, 5, "nice increment of the perception process (0..19)"),
         "planner_cpu": Key(int, -1, "pin the gait planner's process to this CPU (-1: no pinning)"),
         "mocks_cpu": Key(int, -1, "pin the mock devices' process to this CPU (-1: no pinning)"),
         "confirm_frames": Key(int, 3, "consecutive agreeing measurements that confirm a staircase"),

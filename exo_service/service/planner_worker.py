@@ -87,7 +87,9 @@ def _planner(cfg: dict, requests: mp.Queue, results: mp.Queue, stop) -> None:
     from exo_service.gait.kinematics import GaitError
 
     s = cfg["service"]
-    settle(s["planner_cpu"], s["perception_nice"])
+    # Not niced like perception: a plan is a few milliseconds now and then, and the first one is on the way
+    # from the confirming frame to the climb. Niced alike, sharing CPU 0 with perception, it took 18-33 ms.
+    settle(s["planner_cpu"], 0)
     params = gait_params(cfg)
     _warm_up(params)
     gc.collect()
