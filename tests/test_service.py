@@ -286,6 +286,14 @@ def test_keep_awake_needs_a_loop_cpu(tmp_path):
         load_config(bad)
 
 
+
+def test_a_priority_sched_fifo_has_not_is_a_config_error(tmp_path):
+    bad = tmp_path / "bad.toml"
+    text = (REPO / "config" / "mock.toml").read_text()
+    bad.write_text(text.replace("[service]\n", "[service]\nrt_priority = 120\n", 1))
+    with pytest.raises(ConfigError, match="bad.toml: service.rt_priority: must be a SCHED_FIFO priority, 1..99"):
+        load_config(bad)
+
 def test_a_cpu_this_process_cannot_use_is_a_config_error(tmp_path):
     bad = tmp_path / "bad.toml"
     beyond = max(os.sched_getaffinity(0)) + 1
@@ -335,6 +343,35 @@ def test_with_realtime_the_helper_threads_run_fifo_below_the_loop(tmp_path):
     finally:
         svc.stop()
 
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs 2 CPUs")
+def test_the_loop_watchdog_is_placed_like_the_helpers(tmp_path):
+    # Left SCHED_OTHER on any CPU, it could be preempted holding the interpreter the loop needs.
+    cfg, _ = _config(tmp_path)
+    cfg["service"]["realtime"] = True
+    svc = ExoService(cfg)
+    try:
+        svc.start()
+        seen = {}
+
+        def look():  # while the loop runs: the watchdog lives as long as the run
+            time.sleep(0.5)
+            for t in threading.enumerate():
+                if t.name == "loop-watchdog":
+                    seen.update(cpus=os.sched_getaffinity(t.native_id), policy=os.sched_getscheduler(t.native_id),
+                                priority=os.sched_getparam(t.native_id).sched_priority)
+
+        looker = threading.Thread(target=look)
+        looker.start()
+        svc.run(1.0)
+        looker.join()
+        assert seen, "no loop-watchdog thread while the loop ran"
+        assert seen["cpus"] == {cfg["service"]["loop_cpu"]}
+        assert seen["policy"] & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
+        assert seen["priority"] == cfg["service"]["rt_priority"] - 10
+    finally:
+        svc.stop()
 
 def test_a_staircase_the_gait_refuses_is_a_fault_not_a_climb(tmp_path):
     # Treads of 200 mm leave no room for the 180 mm foot and its margins: the planner refuses step 1.

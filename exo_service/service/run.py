@@ -101,10 +101,14 @@ class ExoService:
         self._loop = FixedRate(s["rate_hz"], s["spin_s"])
         before = set(threading.enumerate())
         self._start()
-        helpers = max(1, s["rt_priority"] - 10) if s["realtime"] else 0
         for t in threading.enumerate():
             if t not in before and t.native_id:
-                make_realtime(helpers, s["loop_cpu"], t.native_id, f"thread {t.name}")
+                self._place_helper(t)
+
+    def _place_helper(self, thread: threading.Thread) -> list[str]:
+        s = self.cfg["service"]
+        return make_realtime(max(1, s["rt_priority"] - 10) if s["realtime"] else 0, s["loop_cpu"], thread.native_id,
+                             f"thread {thread.name}")
 
     def _start(self) -> None:
         cfg = self.cfg
@@ -171,6 +175,8 @@ class ExoService:
         self._loop = None  # a second run starts from a fresh loop
         watchdog = threading.Thread(target=self._watchdog, name="loop-watchdog", daemon=True)
         watchdog.start()
+        # Placed as the helpers are: left SCHED_OTHER on any CPU it could be preempted holding the GIL.
+        self._place_helper(watchdog)
         # A full collection takes tens of milliseconds: done before this thread outranks the helpers on its CPU
         # (at SCHED_FIFO it kept the IMU reader off the CPU for 67 ms). Frozen, what is loaded stays out of
         # collections; with the collector off, the loop never pauses for one.
