@@ -116,6 +116,8 @@ def validate_config(raw: dict[str, Any], src: str) -> dict[str, Any]:
         if cpu < -1 or (cpu >= 0 and usable is not None and cpu not in usable):
             raise ConfigError(f"service.{key}", f"CPU {cpu} is not one this process may run on "
                                                 f"(-1 for any, or one of {usable})", src)
+    if not 1 <= s["rt_priority"] <= 99:
+        raise ConfigError("service.rt_priority", f"must be a SCHED_FIFO priority, 1..99, got {s['rt_priority']}", src)
     if not 0 <= s["perception_nice"] <= 19:
         raise ConfigError("service.perception_nice", f"must be 0..19, got {s['perception_nice']}", src)
     if not 50 <= s["rate_hz"] <= 2000:
