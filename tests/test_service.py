@@ -340,22 +340,11 @@ def test_with_realtime_the_helper_threads_run_fifo_below_the_loop(tmp_path):
             assert os.sched_getparam(t.native_id).sched_priority == cfg["service"]["rt_priority"] - 10
         for proc in (svc.perception.proc, svc.perception.planner):
             assert os.sched_getscheduler(proc.pid) == os.SCHED_OTHER
-    finally:
-        svc.stop()
-
-
-
-@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs 2 CPUs")
-def test_the_loop_watchdog_is_placed_like_the_helpers(tmp_path):
-    # Left SCHED_OTHER on any CPU, it could be preempted holding the interpreter the loop needs.
-    cfg, _ = _config(tmp_path)
-    cfg["service"]["realtime"] = True
-    svc = ExoService(cfg)
-    try:
-        svc.start()
+        # The loop's watchdog too, which lives as long as a run: left SCHED_OTHER on any CPU, it could be
+        # preempted holding the interpreter the loop needs.
         seen = {}
 
-        def look():  # while the loop runs: the watchdog lives as long as the run
+        def look():
             time.sleep(0.5)
             for t in threading.enumerate():
                 if t.name == "loop-watchdog":
@@ -372,6 +361,8 @@ def test_the_loop_watchdog_is_placed_like_the_helpers(tmp_path):
         assert seen["priority"] == cfg["service"]["rt_priority"] - 10
     finally:
         svc.stop()
+
+
 
 def test_a_staircase_the_gait_refuses_is_a_fault_not_a_climb(tmp_path):
     # Treads of 200 mm leave no room for the 180 mm foot and its margins: the planner refuses step 1.
