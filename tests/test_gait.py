@@ -136,6 +136,9 @@ def test_multi_step_alternates_legs_and_fits_each_step():
     (StairSpec.uniform(0.15, 0.19, 2, 0.22), "below 200 mm"),
     (StairSpec.uniform(float("nan"), 0.28, 1, 0.22), "not a number"),
     (StairSpec.uniform(0.15, 0.22, 2, 0.22), "too short for a 180 mm foot"),
+    # One step of several, as the service plans them: its tread ends where its run says, with no next edge.
+    (StairSpec((0.15,), (0.22,), 0.35), "step 1: tread of 220 mm is too short"),
+    (StairSpec((0.15,), (0.20,), 0.35, "descending"), "step 1: tread of 200 mm is too short"),
     (StairSpec.uniform(0.15, 0.28, 1, 0.05), "closer than toe plus margin"),
     (StairSpec.uniform(0.15, 0.28, 1, 0.22, "sideways"), "direction"),
     (StairSpec((0.15, 0.15), (0.28,), 0.22), "2 rises but 1 runs"),
