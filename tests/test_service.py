@@ -365,14 +365,16 @@ def test_with_realtime_the_helper_threads_run_fifo_below_the_loop(tmp_path):
 
 
 def test_a_staircase_the_gait_refuses_is_a_fault_not_a_climb(tmp_path):
-    # Treads of 200 mm leave no room for the 180 mm foot and its margins: the planner refuses step 1.
+    # Treads of 220 mm leave no room for the 180 mm foot and its margins (250 mm): the planner refuses step 1.
+    # (At 200 mm a measured 199.9 met the 200 mm floor on runs first, and 200.0 once planned: see test_gait.)
     cfg, port = _config(tmp_path)
-    cfg["scene"]["run_mm"] = 200
+    cfg["scene"]["run_mm"] = 220
     summary, log, seen = _run(cfg, tmp_path, 12.0, None, port)
     # What was measured and when, for a failure to say which frames the refusal came from.
     said = (summary["faults"], summary["stairs"], summary["transitions"])
     assert summary["state"] == "hold" and summary["steps_climbed"] == 0, said
-    assert any(f["kind"] == "gait" and "step 1 refused" in f["message"] for f in summary["faults"]), said
+    assert any(f["kind"] == "gait" and "step 1 refused" in f["message"] and "too short" in f["message"]
+               for f in summary["faults"]), said
     assert not any(b == "climbing" for _, a, b in summary["transitions"]), summary["transitions"]
     assert seen and any("refused" in " ".join(s["faults"]) for s in seen), seen[-1:]
     _check_bus_is_safe(summary, log, cfg)
