@@ -41,7 +41,8 @@ def real_clouds(repeat: int, baseline: bool) -> dict:
         print(f"no real clouds in {REAL}", file=sys.stderr)
         return {}
     rows = []
-    reference_schedule = PerceptionParams(l0=L0Params(lambda_max=1e4))
+    # The reference implementation's continuation: beta by x1.2, lambda by x1.5 to 1e4.
+    reference_schedule = PerceptionParams(l0=L0Params(beta_rate=1.2, lambda_rate=1.5, lambda_max=1e4))
     clouds = [(f, loadmat(f)["P_present"] / 1000.0) for f in files]
     # Every fast timing first: the dense baseline churns through gigabytes and would
     # leave the caches and the clock of the next fast run in a worse state.
@@ -51,10 +52,11 @@ def real_clouds(repeat: int, baseline: bool) -> dict:
         ref = measure_cloud(pts, up_hint=Y_UP, params=reference_schedule).model
         rows.append({"file": f.stem, "h_mm": m.model.rise_m * 1e3, "w_mm": m.model.run_m * 1e3,
                      "h_err_mm": m.model.rise_m * 1e3 - 115.0, "w_err_mm": m.model.run_m * 1e3 - 280.0,
-                     "h_err_lambda1e4_mm": ref.rise_m * 1e3 - 115.0, "w_err_lambda1e4_mm": ref.run_m * 1e3 - 280.0,
+                     "h_err_reference_schedule_mm": ref.rise_m * 1e3 - 115.0,
+                     "w_err_reference_schedule_mm": ref.run_m * 1e3 - 280.0,
                      "fast_ms": _median_ms(lambda p=pts: measure_cloud(p, up_hint=Y_UP), repeat),
-                     "fast_lambda1e4_ms": _median_ms(lambda p=pts: measure_cloud(p, up_hint=Y_UP,
-                                                                                 params=reference_schedule), repeat),
+                     "fast_reference_schedule_ms": _median_ms(
+                         lambda p=pts: measure_cloud(p, up_hint=Y_UP, params=reference_schedule), repeat),
                      "solves": m.l0_solves, "stages_ms": m.timing_ms})
     if baseline:
         for row, (_, pts) in zip(rows, clouds):
@@ -161,7 +163,7 @@ def report(results: dict) -> str:
         out.append("| file | h mm | w mm | h err | w err | solves | fast ms | baseline ms | ratio (same schedule) |")
         out.append("|---|---|---|---|---|---|---|---|---|")
         for r in real:
-            ratio = r["baseline_ms"] / r["fast_lambda1e4_ms"] if "baseline_ms" in r else None
+            ratio = r["baseline_ms"] / r["fast_reference_schedule_ms"] if "baseline_ms" in r else None
             out.append(f"| {r['file']} | {r['h_mm']:.1f} | {r['w_mm']:.1f} | {r['h_err_mm']:+.1f} | "
                        f"{r['w_err_mm']:+.1f} | {r['solves']} | {r['fast_ms']:.2f} | "
                        f"{_fmt(r.get('baseline_ms'), '{:.0f}')} | {_fmt(ratio, '{:.0f}x')} |")
@@ -169,13 +171,13 @@ def report(results: dict) -> str:
         w = [abs(r["w_err_mm"]) for r in real]
         out.append(f"\nmean |h err| {np.mean(h):.2f} mm (max {np.max(h):.2f}); mean |w err| {np.mean(w):.2f} mm "
                    f"(max {np.max(w):.2f}); median {np.median([r['fast_ms'] for r in real]):.2f} ms per cloud")
-        out.append(f"reference lambda schedule (to 1e4): median "
-                   f"{np.median([r['fast_lambda1e4_ms'] for r in real]):.2f} ms, "
-                   f"max |h err| {max(abs(r['h_err_lambda1e4_mm']) for r in real):.2f}, "
-                   f"max |w err| {max(abs(r['w_err_lambda1e4_mm']) for r in real):.2f} mm")
+        out.append(f"reference schedule (beta x1.2, lambda x1.5 to 1e4): median "
+                   f"{np.median([r['fast_reference_schedule_ms'] for r in real]):.2f} ms, "
+                   f"max |h err| {max(abs(r['h_err_reference_schedule_mm']) for r in real):.2f}, "
+                   f"max |w err| {max(abs(r['w_err_reference_schedule_mm']) for r in real):.2f} mm")
         if "baseline_ms" in real[0]:
-            ratios = [r["baseline_ms"] / r["fast_lambda1e4_ms"] for r in real]
-            out.append(f"baseline (loop growing, dense L0 every step, lambda to 1e4) vs fast with the same "
+            ratios = [r["baseline_ms"] / r["fast_reference_schedule_ms"] for r in real]
+            out.append(f"baseline (loop growing, dense L0 every step of the reference schedule) vs fast with the same "
                        f"schedule: median ratio {np.median(ratios):.0f}x")
     ff = results.get("full_frame")
     if ff:

@@ -21,13 +21,15 @@ and triples the unknowns for nothing. With d_ij(t) = n_i . (p_i' - p_j')
     w_ij = d_ij(t) if d_ij(t)^2 >= delta / lambda else 0
     (I + lambda A^T A) t = lambda A^T (w - d0),   A = rows e_i - c_ij e_j
 
-Defaults: beta 1 -> 1e5 by x1.2, eta 0.3 (the reference implementation's);
-lambda 1 -> 1e2 by x1.5, delta 10 mm^2 (1e-5 m^2; delta is a squared distance).
-The reference ran lambda to 1e4. Its last threshold, sqrt(delta / lambda), is
+Defaults: beta 1 -> 1e5 by x1.5, eta 0.3; lambda 1 -> 1e2 by x2, delta 10 mm^2
+(1e-5 m^2; delta is a squared distance). The reference implementation grew beta
+by x1.2 and lambda by x1.5 to 1e4. Its last threshold, sqrt(delta / lambda), is
 0.03 mm there and 0.32 mm here, both below the 1 mm depth resolution of the
-clouds it was made for; on them the two schedules' rises and runs differ by at
-most 0.15 mm, and the repositioning split variable never empties, so every step
-costs a solve (`make bench` reports both).
+clouds it was made for, and the repositioning split variable never empties, so
+every step costs a solve. The faster rates halve the solves of a service frame
+(82 to 42) and took its L0 from 13.5 to 10.0 ms; on the real clouds the rises
+and runs moved by at most 0.06 mm, on the synthetic suite the means by at most
+0.05 mm (`make bench` reports the reference schedule beside the default).
 
 Skipping steps exactly. While the split variable is all zero, an iterate depends
 on the schedule value alone, not on the previous iterate: N(beta) = normalise(
@@ -54,11 +56,11 @@ class L0Params:
     """Continuation schedules and L0 weights (distances in metres)."""
 
     beta0: float = 1.0
-    beta_rate: float = 1.2
+    beta_rate: float = 1.5
     beta_max: float = 1e5
     eta: float = 0.3
     lambda0: float = 1.0
-    lambda_rate: float = 1.5
+    lambda_rate: float = 2.0
     lambda_max: float = 1e2
     delta_m2: float = 10e-6
 
