@@ -177,12 +177,9 @@ def plan_stairs(spec: StairSpec, params: GaitParams = GaitParams(), lead: str = 
     phases: list[Phase] = []
     x0, z0, side = 0.0, 0.0, lead
     for i, rise in enumerate(spec.rises_m):
-        # The tread ends at the next edge; past the last one, where its run says (a plan of one step of
-        # several has no next edge, and its foot must fit all the same).
-        if i + 1 < len(edges):
-            next_edge = edges[i + 1, 0]
-        else:
-            next_edge = edges[i, 0] + spec.runs_m[i] if spec.runs_m[i] is not None else None
+        # The tread ends where its run says: the next edge, or, past the last edge of a plan of one step of
+        # several, the riser after it all the same. A landing (no run) has no far end.
+        next_edge = edges[i, 0] + spec.runs_m[i] if spec.runs_m[i] is not None else None
         x1 = _landing_x(edges[i, 0], next_edge, params, i + 1)
         states = (_ascent_states if ascending else _descent_states)(x0, z0, x1, rise, side, params)
         for (name, role), a, b in zip(names, states[:-1], states[1:]):
