@@ -13,12 +13,10 @@ import numpy as np
 from numba import njit
 
 
-def pchip_slopes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Slopes dy/dx (M, K) at the knots ``x`` (M,) of the values ``y`` (M, K)."""
-    h = np.diff(x)[:, None]
-    m = np.diff(y, axis=0) / h
-    d = np.empty_like(y)
-    if len(x) == 2:
+def pchip_slopes(h: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """Slopes dy/dx (M, K) at the knots, from the spacings ``h`` (M - 1, 1) and the secants ``m`` (M - 1, K)."""
+    d = np.empty((len(m) + 1, m.shape[1]))
+    if len(m) == 1:
         d[:] = m
         return d
     w1 = 2.0 * h[1:] + h[:-1]
@@ -50,9 +48,9 @@ class Pchip:
             raise ValueError(f"knots (M,) with M >= 2 and values (M, K) expected, got {x.shape} and {y.shape}")
         if not np.all(np.diff(x) > 0):
             raise ValueError("knots must be strictly increasing")
-        d = pchip_slopes(x, y)
         h = np.diff(x)[:, None]
         m = np.diff(y, axis=0) / h
+        d = pchip_slopes(h, m)
         self.x = x
         # Per interval, in s = u - x_i: y_i + d_i s + c2 s^2 + c3 s^3.
         self.c = np.stack([y[:-1], d[:-1], (3.0 * m - 2.0 * d[:-1] - d[1:]) / h, (d[:-1] + d[1:] - 2.0 * m) / h**2])
