@@ -247,7 +247,7 @@ class ExoService:
                                 "measured": (self._confirm_done_t - self._confirm_frame_t) * 1e3,
                                 "requested": (res["t_requested"] - self._confirm_done_t) * 1e3,
                                 "queued": (res["t_started"] - res["t_requested"]) * 1e3,
-                                "planned": (res["t_done"] - res["t_started"]) * 1e3}
+                                "planned": self.planning_ms["1"]}
                             log.info("first step planned %.1f ms after its frame (%s; %.1f s long)",
                                      self.frame_to_plan_ms, ", ".join(
                                          f"{k} {v:.1f}" for k, v in self.frame_to_plan_parts_ms.items()),
