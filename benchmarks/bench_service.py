@@ -60,6 +60,11 @@ def steal_ticks() -> dict[str, int]:
     return out
 
 
+def steal_since(before: dict[str, int]) -> dict[str, int]:
+    """Per CPU, the ms the host stole since ``before`` (from :func:`steal_ticks`; USER_HZ 100)."""
+    return {k: (v - before.get(k, 0)) * 10 for k, v in steal_ticks().items()}
+
+
 def reference(files: list[str], seconds: float) -> dict:
     """The machine's state in this run: the bare loop (no work, nothing else running; its CPU left to halt
     between cycles, then kept awake) and the pipeline alone.
@@ -97,7 +102,7 @@ def reference(files: list[str], seconds: float) -> dict:
         thread = threading.Thread(target=bare, args=(key, awake))
         thread.start()
         thread.join()
-    out["steal_ms"] = {k: (v - steal0.get(k, 0)) * 10 for k, v in steal_ticks().items()}
+    out["steal_ms"] = steal_since(steal0)
     frames = [load(f) for f in files]
     os.sched_setaffinity(0, {LAYOUTS["shared"]["loop_cpu"]})
     try:
@@ -127,7 +132,7 @@ def place_kernel_work(perception_cpu: int) -> tuple[str | None, str]:
     import os
 
     old = workqueue.CPUMASK.read_text().strip() if workqueue.CPUMASK.exists() else None
-    free = set(range(os.cpu_count() or 1)) - {perception_cpu}
+    free = workqueue.free_cpus(perception_cpu, os.cpu_count() or 1)
     if old is None or perception_cpu < 0 or not free:
         return None, "unbound kernel work left where it was"
     try:
@@ -146,7 +151,7 @@ def run_layout(raw: dict, seconds: float, place_workqueues: bool = True) -> dict
         svc.start()
         steal0 = steal_ticks()
         s = svc.run(seconds)
-        steal = {k: (v - steal0.get(k, 0)) * 10 for k, v in steal_ticks().items()}  # ms at USER_HZ 100
+        steal = steal_since(steal0)
     finally:
         svc.stop()
         if restore is not None:

@@ -39,11 +39,16 @@ def unbound_cpus(path: Path = CPUMASK) -> set[int] | None:
         return None
 
 
+def free_cpus(perception_cpu: int, machine_cpus: int) -> set[int]:
+    """The CPUs where unbound kernel work belongs: every one but perception's."""
+    return set(range(machine_cpus)) - {perception_cpu}
+
+
 def note(perception_cpu: int, cpus: set[int] | None, machine_cpus: int) -> str | None:
     """A line for the log when unbound kernel work may run on perception's CPU (``cpus`` from :func:`unbound_cpus`)."""
     if perception_cpu < 0 or cpus is None or perception_cpu not in cpus:
         return None
-    others = set(range(machine_cpus)) - {perception_cpu}
+    others = free_cpus(perception_cpu, machine_cpus)
     advice = f"; write {format_cpumask(others)} to {CPUMASK}" if others else ""
     return (f"unbound kernel work (tty input: the IMU's bytes) may run on CPU {perception_cpu}, which perception "
             f"keeps busy, and wait there for tens of ms{advice}")
