@@ -1,8 +1,9 @@
 """Gait planning in its own process: each step planned on request and published in shared memory.
 
-Planning a step takes about 11 ms. Done in the perception process it delayed the
-frames behind it, and with perception sharing the loop's CPU it ran at the share
-the loop leaves; here it runs where ``service.planner_cpu`` puts it.
+Planning a step takes about 6 ms alone (12-33 ms in the bench's service runs).
+Done in the perception process it delayed the frames behind it, and with
+perception sharing the loop's CPU it ran at the share the loop leaves; here it
+runs where ``service.planner_cpu`` puts it.
 """
 
 from __future__ import annotations
