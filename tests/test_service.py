@@ -195,8 +195,10 @@ def test_cli_refuses_an_output_it_could_not_write_before_running(tmp_path, capsy
     assert time.monotonic() - t0 < 5  # no service was started
 
 
-def _frame(rise, run, direction="ascending"):
-    return {"detected": True, "direction": direction, "riser_height_mm": rise, "tread_depth_mm": run}
+def _frame(rise, run, direction="ascending", distance=350.0, first_rise="same"):
+    first = rise if first_rise == "same" else first_rise
+    return {"detected": True, "direction": direction, "riser_height_mm": rise, "tread_depth_mm": run,
+            "steps": [{"rise_mm": first, "run_mm": run}], "distance_to_first_step_mm": distance}
 
 
 def test_fusion_confirms_only_what_every_frame_agrees_on():
@@ -213,6 +215,12 @@ def test_fusion_confirms_only_what_every_frame_agrees_on():
     assert fuse([_frame(150, 280), _frame(170, 280), _frame(151, 280)], 3, 8.0) is None
     assert fuse([_frame(150, 280), _frame(150, 280, "descending"), _frame(150, 280)], 3, 8.0) is None
     assert fuse([_frame(150, 280)] * 2, 3, 8.0) is None
+    # Step 1 starts at the distance and takes the first step's rise: a wearer still walking up to the stairs
+    # (27 mm a frame) or a first rise seen differently is not agreed on.
+    assert fuse([_frame(150, 280, distance=d) for d in (404, 377, 350)], 3, 8.0) is None
+    assert fuse([_frame(150, 280, distance=d) for d in (352, 350, 351)], 3, 8.0)["distance_to_first_step_mm"] == 351
+    assert fuse([_frame(150, 280, first_rise=r) for r in (150, 165, 150)], 3, 8.0) is None
+    assert fuse([_frame(150, 280, first_rise=r) for r in (150, None, 150)], 3, 8.0) is None
 
 
 def test_climb_waits_for_a_command_when_configured(tmp_path):

@@ -17,25 +17,38 @@ import numpy as np
 from drivers.spawn import settle, start_process
 
 
+def _agreed(values: list, tolerance_mm: float) -> bool:
+    """Measured in every frame and within the tolerance, or measured in none."""
+    measured = [v for v in values if v is not None]
+    return not measured or (len(measured) == len(values) and float(np.ptp(measured)) <= tolerance_mm)
+
+
 def fuse(history: list[dict], frames: int, tolerance_mm: float) -> dict | None:
     """The staircase once the last ``frames`` detections agree within ``tolerance_mm``, else None.
 
-    They agree on the direction and the rise, and on the tread depth: measured in
-    every one of them, or in none (then it is None). A depth measured in some only
-    is not agreed on: its median could be a value no frame saw.
+    They agree on everything step 1 is planned from: the direction, the rise, the
+    tread depth, the first step's own rise, and the distance to it. A value is
+    agreed when measured in every one of them within the tolerance, or in none
+    (then it is None): the median of a depth measured in some only could be one no
+    frame saw. A wearer still walking up to the stairs is not agreed on either: at
+    0.4 m/s and 15 fps the distance moves 27 mm a frame.
+    The rise and depth are the frames' medians; the distance and the steps are the newest frame's.
     """
     recent = history[-frames:]
     if len(recent) < frames or not all(h["detected"] for h in recent):
         return None
     if len({h["direction"] for h in recent}) != 1:
         return None
-    rises = np.array([h["riser_height_mm"] for h in recent], dtype=float)
-    runs = [h["tread_depth_mm"] for h in recent if h["tread_depth_mm"] is not None]
-    if np.ptp(rises) > tolerance_mm or len(runs) not in (0, len(recent)) or (runs and np.ptp(runs) > tolerance_mm):
+    rises = [h["riser_height_mm"] for h in recent]
+    runs = [h["tread_depth_mm"] for h in recent]
+    first_rises = [h["steps"][0]["rise_mm"] if h["steps"] else None for h in recent]
+    distances = [h["distance_to_first_step_mm"] for h in recent]
+    if None in rises or None in distances or not all(
+            _agreed(v, tolerance_mm) for v in (rises, runs, first_rises, distances)):
         return None
     out = dict(recent[-1])
     out["riser_height_mm"] = float(np.median(rises))
-    out["tread_depth_mm"] = float(np.median(runs)) if runs else None
+    out["tread_depth_mm"] = float(np.median(runs)) if runs[0] is not None else None
     return out
 
 
