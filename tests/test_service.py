@@ -223,6 +223,15 @@ def test_fusion_confirms_only_what_every_frame_agrees_on():
     assert fuse([_frame(150, 280, first_rise=r) for r in (150, None, 150)], 3, 8.0) is None
 
 
+def test_perception_warm_up_runs_the_whole_pipeline():
+    # It warms what a staircase exercises (planes, corners, the stairs model) only if it finds one.
+    from exo_service.service.perception_worker import warm_up
+
+    runs = warm_up()
+    assert len(runs) == 3 and all(m.model.detected and m.model.direction == "ascending" for m in runs)
+    assert all(m.l0_solves > 0 and m.model.run_m is not None for m in runs)
+
+
 def test_climb_waits_for_a_command_when_configured(tmp_path):
     import zenoh
 

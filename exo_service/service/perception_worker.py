@@ -58,7 +58,23 @@ def step_count(confirmed: dict, cfg: dict) -> int:
     return cfg["scene"]["steps"] if cfg["camera"]["driver"] == "mock" else max(1, len(confirmed["steps"]))
 
 
-def _worker(cfg: dict, pitch, want_step, requests: mp.Queue, results: mp.Queue, stop) -> None:
+def warm_up() -> list:
+    """Measure a rendered staircase three times and return the measurements.
+
+    A process's first frame compiles the banded solver and loads the other kernels
+    (1.3 s in a bench run), and the next one or two still run from cold caches
+    (43 and 32 ms against 25); a staircase is confirmed on the third frame it is
+    seen in, so without this the frames that confirm it would be those.
+    """
+    from exo_service.perception.pipeline import measure_depth
+    from exo_service.perception.synthetic import Pose, Scene, render
+
+    pitch = np.deg2rad(45.0)
+    frame = render(Scene(), Pose(height_m=1.1, pitch_deg=45.0), seed=0)
+    return [measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=pitch) for _ in range(3)]
+
+
+def _worker(cfg: dict, pitch, want_step, requests, results: mp.Queue, stop) -> None:
     # Measuring is best effort; the loop's helpers and the devices (mocks included) come first.
     settle(cfg["service"]["perception_cpu"], cfg["service"]["perception_nice"])
     from drivers.factory import make_camera
@@ -66,6 +82,7 @@ def _worker(cfg: dict, pitch, want_step, requests: mp.Queue, results: mp.Queue, 
     from exo_service.perception.report import measurement_dict
     from exo_service.service.scene import mock_scene_and_walk
 
+    warm_up()  # before the camera streams: no frame waits for it
     scene, walk = mock_scene_and_walk(cfg)
     cam = make_camera(cfg["camera"], scene, walk, cfg["source"])
     try:
@@ -88,7 +105,7 @@ def _worker(cfg: dict, pitch, want_step, requests: mp.Queue, results: mp.Queue, 
         # newest measurement. The planner process plans them; this one goes on measuring.
         if latest is not None and planned < min(max(want_step.value, 1), count):
             planned += 1
-            requests.put({"step": planned, "count": count, "latest": latest, "t_requested": time.monotonic()})
+            requests.send({"step": planned, "count": count, "latest": latest, "t_requested": time.monotonic()})
         status, frame = cam.read()
         if not status.ok:
             results.put({"kind": "fault", "message": status.message})
@@ -133,13 +150,15 @@ class PerceptionProcess:
         # The loop writes the step it wants planned next (it starts step k: k + 1).
         self.want_step = ctx.Value("i", 0, lock=False)
         self.results: mp.Queue = ctx.Queue(maxsize=64)
-        # Held here as well: a queue the parent drops is gone before a spawned child can attach to it.
-        self._requests: mp.Queue = ctx.Queue()
+        # Requests go down a pipe, sent by perception's main thread itself: a queue's feeder thread waited
+        # for that thread to give up the interpreter, 0.5-5 ms on the way to planning step 1. Both ends are
+        # held here as well: what the parent drops is gone before a spawned child can attach to it.
+        self._requests_rx, self._requests_tx = ctx.Pipe(duplex=False)
         self._stop = ctx.Event()
         self.proc = ctx.Process(target=_worker, name="exo-perception", daemon=True,
-                                args=(cfg, self.pitch, self.want_step, self._requests, self.results, self._stop))
+                                args=(cfg, self.pitch, self.want_step, self._requests_tx, self.results, self._stop))
         self.planner = ctx.Process(target=_planner, name="exo-planner", daemon=True,
-                                   args=(cfg, self._requests, self.results, self._stop))
+                                   args=(cfg, self._requests_rx, self.results, self._stop))
 
     def start(self) -> None:
         start_process(self.planner)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import gc
 import multiprocessing as mp
-import queue
 import time
 
 import numpy as np
@@ -84,7 +83,7 @@ def _warm_up(params) -> None:
                      "distance_to_first_step_mm": 350.0, "direction": "ascending"}, params)
 
 
-def _planner(cfg: dict, requests: mp.Queue, results: mp.Queue, stop) -> None:
+def _planner(cfg: dict, requests, results: mp.Queue, stop) -> None:
     from exo_service.gait.kinematics import GaitError
 
     s = cfg["service"]
@@ -98,10 +97,9 @@ def _planner(cfg: dict, requests: mp.Queue, results: mp.Queue, stop) -> None:
     segments: list = []
     refused = False
     while not stop.is_set():
-        try:
-            req = requests.get(timeout=0.05)
-        except queue.Empty:
+        if not requests.poll(0.05):
             continue
+        req = requests.recv()
         if refused:
             continue  # after a refused step nothing further is planned: the loop holds on the fault
         t_started = time.monotonic()
