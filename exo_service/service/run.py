@@ -57,7 +57,7 @@ class ExoService:
         self.stairs: dict | None = None
         self.steps_climbed = 0
         self.frame_to_plan_ms: float | None = None
-        # Where it went: the frame measured, the plan requested, waiting for the planner, planning.
+        # Where it went: the frame measured, the plan requested, waiting for the planner, planning, reaching the loop.
         self.frame_to_plan_parts_ms: dict[str, float] = {}
         self.planning_ms: dict[str, float] = {}  # per step, the planner's own time (step 1 once took 3.3 s)
         # The newest measurements' frame-to-result latency and compute time (ms), bounded for long runs.
@@ -242,12 +242,15 @@ class ExoService:
                         self.step_plans[plan.step] = plan
                         self.planning_ms[str(plan.step)] = (res["t_done"] - res["t_started"]) * 1e3
                         if plan.step == 1 and self._confirm_frame_t is not None:
-                            self.frame_to_plan_ms = (res["t_done"] - self._confirm_frame_t) * 1e3
+                            # Until the loop has the plan, it cannot climb: counted to here, not to its publishing.
+                            received = time.monotonic()
+                            self.frame_to_plan_ms = (received - self._confirm_frame_t) * 1e3
                             self.frame_to_plan_parts_ms = {
                                 "measured": (self._confirm_done_t - self._confirm_frame_t) * 1e3,
                                 "requested": (res["t_requested"] - self._confirm_done_t) * 1e3,
                                 "queued": (res["t_started"] - res["t_requested"]) * 1e3,
-                                "planned": self.planning_ms["1"]}
+                                "planned": self.planning_ms["1"],
+                                "delivered": (received - res["t_done"]) * 1e3}
                             log.info("first step planned %.1f ms after its frame (%s; %.1f s long)",
                                      self.frame_to_plan_ms, ", ".join(
                                          f"{k} {v:.1f}" for k, v in self.frame_to_plan_parts_ms.items()),
