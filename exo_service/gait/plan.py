@@ -89,19 +89,43 @@ class Phase:
         return hip, feet
 
 
-class GaitPlan:
-    """Joint positions and velocities sampled every 1 / rate_hz, with the feet and hip they imply.
+class Samples:
+    """Joint positions and velocities sampled every 1 / rate_hz from t = 0, queried by time.
 
-    ``query(t)`` costs a few microseconds: an index and a linear blend of two samples.
+    ``t`` (n,), ``q`` and ``qd`` (n, 4, JOINTS order; rad, rad/s). ``query(t)`` costs
+    a few microseconds: an index and a linear blend of two samples.
     """
 
-    def __init__(self, t, q, qd, phases, params, spec):
+    def _init_samples(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, rate_hz: float) -> None:
         self.t, self.q, self.qd = t, q, qd
-        self.phases, self.params, self.spec = phases, params, spec
-        self.rate_hz = params.rate_hz
-        self._dt = 1.0 / params.rate_hz
+        self.rate_hz = rate_hz
         self._last = len(t) - 1
         self._q = self._qd = None  # Python lists, made on the first query: indexing them beats numpy's
+
+    def query(self, t: float) -> tuple[list[float], list[float]]:
+        """Joint positions (rad) and velocities (rad/s), in JOINTS order, at time t (clamped to the samples)."""
+        if self._q is None:
+            self._q, self._qd = self.q.tolist(), self.qd.tolist()
+        x = t * self.rate_hz
+        if x <= 0.0:
+            return self._q[0], [0.0, 0.0, 0.0, 0.0]
+        i = int(x)
+        if i >= self._last:
+            return self._q[self._last], [0.0, 0.0, 0.0, 0.0]
+        f = x - i
+        a, b = self._q[i], self._q[i + 1]
+        va, vb = self._qd[i], self._qd[i + 1]
+        g = 1.0 - f
+        return ([g * a[0] + f * b[0], g * a[1] + f * b[1], g * a[2] + f * b[2], g * a[3] + f * b[3]],
+                [g * va[0] + f * vb[0], g * va[1] + f * vb[1], g * va[2] + f * vb[2], g * va[3] + f * vb[3]])
+
+
+class GaitPlan(Samples):
+    """A walk's joint samples (see :class:`Samples`), its phases, and the feet and hip they imply."""
+
+    def __init__(self, t, q, qd, phases, params, spec):
+        self._init_samples(t, q, qd, params.rate_hz)
+        self.phases, self.params, self.spec = phases, params, spec
         self._cartesian = None  # hip and feet, made when first asked for: the control loop never does
 
     @property
@@ -173,23 +197,6 @@ class GaitPlan:
                 raise GaitError(f"{ph.name}: a joint accelerates at {peak:.0f} rad/s^2, over the "
                                 f"{p.max_joint_accel_rad_s2} rad/s^2 limit")
 
-    def query(self, t: float) -> tuple[list[float], list[float]]:
-        """Joint positions (rad) and velocities (rad/s), in JOINTS order, at time t (clamped to the plan)."""
-        if self._q is None:
-            self._q, self._qd = self.q.tolist(), self.qd.tolist()
-        x = t * self.rate_hz
-        if x <= 0.0:
-            return self._q[0], [0.0, 0.0, 0.0, 0.0]
-        i = int(x)
-        if i >= self._last:
-            return self._q[self._last], [0.0, 0.0, 0.0, 0.0]
-        f = x - i
-        a, b = self._q[i], self._q[i + 1]
-        va, vb = self._qd[i], self._qd[i + 1]
-        g = 1.0 - f
-        return ([g * a[0] + f * b[0], g * a[1] + f * b[1], g * a[2] + f * b[2], g * a[3] + f * b[3]],
-                [g * va[0] + f * vb[0], g * va[1] + f * vb[1], g * va[2] + f * vb[2], g * va[3] + f * vb[3]])
-
     def stance_drift_m(self) -> float:
         """Largest movement of a foot that is down but not the anchor (while both feet are down)."""
         worst = 0.0
@@ -225,4 +232,4 @@ class GaitPlan:
         }
 
 
-__all__ = ["GaitError", "GaitPlan", "JOINTS", "Phase"]
+__all__ = ["GaitError", "GaitPlan", "JOINTS", "Phase", "Samples"]

@@ -7,7 +7,6 @@ writes the IMU pitch into a shared value the worker reads for each frame.
 
 from __future__ import annotations
 
-import gc
 import multiprocessing as mp
 import queue
 import time
@@ -15,6 +14,8 @@ import time
 import numpy as np
 
 from drivers.spawn import settle, start_process
+
+from .rtloop import freeze_heap
 
 
 def _agreed(values: list, tolerance_mm: float) -> bool:
@@ -91,10 +92,7 @@ def _worker(cfg: dict, pitch, want_step, requests, results: mp.Queue, stop) -> N
     except Exception as exc:  # noqa: BLE001 - reported to the loop as a fault
         results.put({"kind": "fault", "message": f"camera: {exc}"})
         return
-    # What is loaded by now (numpy, scipy, open3d, numba: ~180k objects) lives as long as the process;
-    # frozen, a full collection does not walk it again.
-    gc.collect()
-    gc.freeze()
+    freeze_heap()
     history: list[dict] = []
     latest = None  # the newest confirmed staircase
     count = planned = 0

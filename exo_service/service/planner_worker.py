@@ -8,13 +8,14 @@ runs where ``service.planner_cpu`` puts it.
 
 from __future__ import annotations
 
-import gc
 import multiprocessing as mp
 import time
 
 import numpy as np
 
 from drivers.spawn import settle
+
+from .rtloop import freeze_heap
 
 
 def _publish_plan(plan, step: int, count: int, results: mp.Queue, segments: list, times: dict | None = None) -> None:
@@ -92,8 +93,7 @@ def _planner(cfg: dict, requests, results: mp.Queue, stop) -> None:
     settle(s["planner_cpu"], 0)
     params = gait_params(cfg)
     _warm_up(params)
-    gc.collect()
-    gc.freeze()  # as in the perception worker: full collections skip what is loaded for good
+    freeze_heap()
     segments: list = []
     refused = False
     while not stop.is_set():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import gc
 import logging
 import math
 import os
@@ -12,6 +13,17 @@ import time
 import numpy as np
 
 log = logging.getLogger("exo.loop")
+
+
+def freeze_heap() -> None:
+    """Collect once, then freeze what survives, before a process's timed work starts.
+
+    What is loaded by then (numpy, scipy, open3d, numba: ~180k objects) lives as
+    long as the process; frozen, a full collection never walks it again, so the
+    collections that remain are short.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def make_realtime(priority: int, cpu: int, tid: int = 0, who: str = "loop") -> list[str]:

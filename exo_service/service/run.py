@@ -20,7 +20,7 @@ from exo_service.gait.plan import JOINTS
 from . import workqueue
 from .notify import Notifier
 from .perception_worker import PerceptionProcess
-from .rtloop import FixedRate, KeepAwake, make_realtime, restore_scheduling, thread_scheduling
+from .rtloop import FixedRate, KeepAwake, freeze_heap, make_realtime, restore_scheduling, thread_scheduling
 from .safety import SafetyLayer, SafetyLimits
 from .scene import mock_scene_and_walk
 from .statemachine import Mode, StateMachine
@@ -180,8 +180,7 @@ class ExoService:
         # A full collection takes tens of milliseconds: done before this thread outranks the helpers on its CPU
         # (at SCHED_FIFO it kept the IMU reader off the CPU for 67 ms). Frozen, what is loaded stays out of
         # collections; with the collector off, the loop never pauses for one.
-        gc.collect()
-        gc.freeze()
+        freeze_heap()
         gc.disable()
         saved_scheduling = thread_scheduling()
         notes = make_realtime(s["rt_priority"] if s["realtime"] else 0, s["loop_cpu"])

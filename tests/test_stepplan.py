@@ -1,0 +1,29 @@
+"""A step's plan through shared memory: the loop reads what the planner wrote."""
+
+import queue
+
+import numpy as np
+
+from exo_service.gait.planner import plan_stairs
+from exo_service.gait.stairs import StairSpec
+from exo_service.service.planner_worker import _publish_plan
+from exo_service.service.stepplan import StepPlan
+
+
+def test_step_plan_from_shared_memory_answers_as_the_gait_plan():
+    plan = plan_stairs(StairSpec.uniform(0.15, 0.28, 1, 0.22))
+    results, segments = queue.Queue(), []
+    _publish_plan(plan, 1, 3, results, segments)
+    step = StepPlan(results.get_nowait())
+    try:
+        assert (step.step, step.count, step.duration) == (1, 3, plan.duration)
+        rng = np.random.default_rng(0)
+        for t in [-1.0, 0.0, *rng.uniform(0, plan.duration, 50), plan.duration, plan.duration + 5]:
+            (q, qd), (q_ref, qd_ref) = step.query(float(t)), plan.query(float(t))
+            assert q == q_ref and qd == qd_ref
+        assert [p[0] for p in step.phases] == [ph.name for ph in plan.phases]
+    finally:
+        step.close()
+        for shm in segments:
+            shm.close()
+            shm.unlink()
