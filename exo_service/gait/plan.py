@@ -100,12 +100,20 @@ class Samples:
         self.t, self.q, self.qd = t, q, qd
         self.rate_hz = rate_hz
         self._last = len(t) - 1
-        self._q = self._qd = None  # Python lists, made on the first query: indexing them beats numpy's
+        self._q = self._qd = None  # what query() indexes: see _rows
+
+    def _rows(self) -> tuple:
+        """The samples as query() indexes them: Python lists, made once (indexing them beats numpy's 4x).
+
+        Making them costs about 1 ms per 1500 samples: a subclass queried inside the
+        control loop indexes its arrays instead (3 us a query, not 0.8).
+        """
+        return self.q.tolist(), self.qd.tolist()
 
     def query(self, t: float) -> tuple[list[float], list[float]]:
         """Joint positions (rad) and velocities (rad/s), in JOINTS order, at time t (clamped to the samples)."""
         if self._q is None:
-            self._q, self._qd = self.q.tolist(), self.qd.tolist()
+            self._q, self._qd = self._rows()
         x = t * self.rate_hz
         if x <= 0.0:
             return self._q[0], [0.0, 0.0, 0.0, 0.0]

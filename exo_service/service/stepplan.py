@@ -21,8 +21,12 @@ class StepPlan(Samples):
         self.step = msg["step"]
         self.count = msg["count"]  # steps in the climb
 
+    def _rows(self) -> tuple:
+        # The loop's first query must not copy the samples into lists (about 1 ms).
+        return self.q, self.qd
+
     def close(self) -> None:
-        self.t = self.q = self.qd = None
+        self.t = self.q = self.qd = self._q = self._qd = None
         try:
             self._shm.close()
         except BufferError:
