@@ -1,4 +1,4 @@
-# Every target sets up .venv first (python3 -m venv, pip install -e .[dev]).
+# Every target sets up .venv first (system packages, python3 -m venv, pip install -e .[dev]).
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -9,6 +9,7 @@ export OMP_NUM_THREADS := 1
 .PHONY: venv run demo test bench lint clean
 
 $(VENV)/.installed: pyproject.toml
+	.ci/system-packages
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
