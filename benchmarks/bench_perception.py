@@ -107,16 +107,57 @@ def synthetic_suite(count: int, use_pitch: bool) -> dict:
     for i, (scene, pose, cam) in enumerate(suite_scenes(count)):
         frame = render(scene, pose, cam, seed=100 + i)
         pitch = np.deg2rad(pose.pitch_deg) if use_pitch else None
-        m = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=pitch)
+        m = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=pitch, camera_height_m=pose.height_m)
         model = m.model
         row = {"kind": scene.kind, "direction": scene.direction if scene.kind == "stairs" else None,
                "sigma_d": cam.sigma_d_px, "truth_rise_mm": scene.rise_m * 1e3, "truth_run_mm": scene.run_m * 1e3,
                "detected": model.detected, "found_direction": model.direction, "ms": m.timing_ms["total"],
                "h_err_mm": None if model.rise_m is None else (model.rise_m - scene.rise_m) * 1e3,
                "w_err_mm": None if model.run_m is None else (model.run_m - scene.run_m) * 1e3,
+               "d_err_mm": None if model.distance_to_first_step_m is None else
+               (model.distance_to_first_step_m - scene.first_step_m) * 1e3,
                "pose": [pose.height_m, pose.pitch_deg, pose.roll_deg, pose.yaw_deg]}
         rows.append(row)
     return {"rows": rows, "summary": summarise(rows)}
+
+
+def _view_bottom_m(pose: Pose) -> float:
+    """Where the bottom row of the image meets the floor, ahead of the camera."""
+    cam = StereoCamera()
+    return pose.height_m / np.tan(np.deg2rad(pose.pitch_deg) + np.arctan((cam.height / 2) / cam.intrinsics().fy))
+
+
+def near_suite(count: int, seed: int = 7) -> dict:
+    """Stairs whose first edge is near the bottom of the image (2 cm below it to 12 cm beyond), as a wearer
+    standing close sees them: is the first step found the first one? With the camera's height and without."""
+    rng = np.random.default_rng(seed)
+    out = {"scenes": count}
+    tallies = {True: {"right": 0, "unknown": 0, "wrong": 0, "rise_errs": []},
+               False: {"right": 0, "unknown": 0, "wrong": 0, "rise_errs": []}}
+    for i in range(count):
+        pose = Pose(height_m=rng.uniform(0.95, 1.3), pitch_deg=rng.uniform(35, 55), roll_deg=rng.uniform(-3, 3),
+                    yaw_deg=rng.uniform(-8, 8))
+        scene = Scene(direction="ascending" if i % 2 == 0 else "descending", rise_m=rng.uniform(0.12, 0.18),
+                      run_m=rng.uniform(0.25, 0.32), steps=int(rng.integers(3, 6)),
+                      first_step_m=_view_bottom_m(pose) + rng.uniform(-0.02, 0.12), seed=i)
+        frame = render(scene, pose, seed=200 + i)
+        for known, t in tallies.items():
+            model = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=np.deg2rad(pose.pitch_deg),
+                                  camera_height_m=pose.height_m if known else None).model
+            d = model.distance_to_first_step_m
+            if not model.detected or d is None:
+                t["unknown"] += 1
+            elif abs(d - scene.first_step_m) > 0.05:
+                t["wrong"] += 1
+            else:
+                t["right"] += 1
+                t["rise_errs"] += [abs(st.rise_m - scene.rise_m) * 1e3 for st in model.steps if st.rise_m is not None]
+    for known, t in tallies.items():
+        errs = t.pop("rise_errs")
+        t["mean_abs_rise_err_mm"] = float(np.mean(errs)) if errs else None
+        t["max_abs_rise_err_mm"] = float(np.max(errs)) if errs else None
+        out["with_camera_height" if known else "without_camera_height"] = t
+    return out
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -124,6 +165,7 @@ def summarise(rows: list[dict]) -> dict:
     nostairs = [r for r in rows if r["kind"] in ("flat", "ramp")]
     found = [r for r in stairs if r["detected"] and r["h_err_mm"] is not None]
     h = [abs(r["h_err_mm"]) for r in found]
+    d = [abs(r["d_err_mm"]) for r in found if r["d_err_mm"] is not None]
     w = [abs(r["w_err_mm"]) for r in found if r["w_err_mm"] is not None]
     groups = {}
     for r in rows:
@@ -143,6 +185,8 @@ def summarise(rows: list[dict]) -> dict:
         "no_stair_scenes": len(nostairs), "false_detections": sum(r["detected"] for r in nostairs),
         "mean_abs_h_err_mm": float(np.mean(h)) if h else None, "mean_abs_w_err_mm": float(np.mean(w)) if w else None,
         "max_abs_h_err_mm": float(np.max(h)) if h else None, "max_abs_w_err_mm": float(np.max(w)) if w else None,
+        "median_abs_d_err_mm": float(np.median(d)) if d else None, "max_abs_d_err_mm": float(np.max(d)) if d else None,
+        "first_step_unknown": len(found) - len(d),
         "median_ms": float(np.median([r["ms"] for r in rows])),
         "by_group": {k: {"scenes": g["scenes"], "found": g["found"],
                          "mean_abs_h_err_mm": float(np.mean(g["h"])) if g["h"] else None,
@@ -194,12 +238,24 @@ def report(results: dict) -> str:
                    f"{s['right_direction']}; false detections on flat/ramp {s['false_detections']}/"
                    f"{s['no_stair_scenes']}; mean |h err| {_fmt(s['mean_abs_h_err_mm'])} mm (max "
                    f"{_fmt(s['max_abs_h_err_mm'])}), mean |w err| {_fmt(s['mean_abs_w_err_mm'])} mm (max "
-                   f"{_fmt(s['max_abs_w_err_mm'])}); median {s['median_ms']:.1f} ms per frame\n")
+                   f"{_fmt(s['max_abs_w_err_mm'])}); distance to the first step: median |err| "
+                   f"{_fmt(s['median_abs_d_err_mm'])} mm (max {_fmt(s['max_abs_d_err_mm'])}), unknown in "
+                   f"{s['first_step_unknown']}; median {s['median_ms']:.1f} ms per frame\n")
         out.append("| direction, noise | scenes | found | mean abs h err mm | mean abs w err mm |")
         out.append("|---|---|---|---|---|")
         for k, g in s["by_group"].items():
             out.append(f"| {k} | {g['scenes']} | {g['found']} | {_fmt(g['mean_abs_h_err_mm'])} | "
                        f"{_fmt(g['mean_abs_w_err_mm'])} |")
+    near = results.get("near")
+    if near:
+        out.append(f"\n## The first edge near the bottom of the image: {near['scenes']} scenes (IMU pitch)\n")
+        out.append("| camera height | first step right | unknown (no distance) | WRONG (the second taken for it) | "
+                   "mean abs rise err mm (max) |")
+        out.append("|---|---|---|---|---|")
+        for key, label in (("with_camera_height", "given"), ("without_camera_height", "not given (baseline)")):
+            t = near[key]
+            out.append(f"| {label} | {t['right']} | {t['unknown']} | {t['wrong']} | "
+                       f"{_fmt(t['mean_abs_rise_err_mm'])} ({_fmt(t['max_abs_rise_err_mm'])}) |")
     return "\n".join(out)
 
 
@@ -207,11 +263,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=15)
     ap.add_argument("--scenes", type=int, default=48)
+    ap.add_argument("--near-scenes", type=int, default=40)
     ap.add_argument("--no-baseline", action="store_true", help="skip the slow dense baseline")
     ap.add_argument("--out", default="out/bench_perception.json")
     args = ap.parse_args(argv)
     results = {"real": real_clouds(args.repeat, not args.no_baseline), "full_frame": full_frames(args.repeat),
-               "suite_pitch": synthetic_suite(args.scenes, True), "suite_no_pitch": synthetic_suite(args.scenes, False)}
+               "suite_pitch": synthetic_suite(args.scenes, True), "suite_no_pitch": synthetic_suite(args.scenes, False),
+               "near": near_suite(args.near_scenes)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(results, indent=1, default=float))
     print(report(results))

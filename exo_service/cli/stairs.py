@@ -55,15 +55,20 @@ def cmd_measure(args: argparse.Namespace) -> int:
         print(f"exo-stairs: {exc}", file=sys.stderr)
         return 2
     pitch = None if args.pitch is None else np.deg2rad(args.pitch)
+    if args.camera_height_mm is not None and not args.camera_height_mm > 0:
+        print(f"exo-stairs: --camera-height-mm must be positive, got {args.camera_height_mm}", file=sys.stderr)
+        return 2
+    height = None if args.camera_height_mm is None else args.camera_height_mm / 1000.0
     rows, failed = [], False
     show_progress = len(args.files) > 3 and sys.stderr.isatty()
     for n, path in enumerate(args.files, 1):
         try:
             loaded = load(path, units=args.units, intrinsics=intr)
             if loaded.kind == "cloud":
-                m = measure_cloud(loaded.points, up_hint=up, pitch_rad=pitch)
+                m = measure_cloud(loaded.points, up_hint=up, pitch_rad=pitch, camera_height_m=height)
             else:
-                m = measure_depth(loaded.depth_m, loaded.intrinsics, up_hint=up, pitch_rad=pitch)
+                m = measure_depth(loaded.depth_m, loaded.intrinsics, up_hint=up, pitch_rad=pitch,
+                                  camera_height_m=height)
             row = measurement_dict(path, m)
             if args.plot:
                 from ..perception.plot import plot_measurement
@@ -166,6 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
                                               "(default -y, the optical frame; +y for y-up clouds)")
     m.add_argument("--pitch", type=float, metavar="DEG",
                    help="camera pitch down from horizontal (IMU): the ground frame exactly, no refinement")
+    m.add_argument("--camera-height-mm", type=float, metavar="H",
+                   help="camera height above the floor: the first step found must start from it, else its "
+                        "distance is null (the nearest step is out of view)")
     m.add_argument("--intrinsics", metavar="FX,FY,CX,CY", help="pinhole intrinsics of depth images (pixels)")
     m.add_argument("--json", action="store_true", help="one JSON object per file, per line, in input order")
     m.add_argument("--plot", metavar="OUT.png", help="draw planes, corners and side profile")

@@ -31,6 +31,7 @@ class PerceptionParams:
     l0: l0.L0Params = field(default_factory=l0.L0Params)
     stairs: StairParams = field(default_factory=StairParams)
     refine_up_deg: float = 75.0
+    off_plane_mads: float = 5.0
 
 
 @dataclass
@@ -55,6 +56,31 @@ class _Timer:
         now = time.perf_counter()
         self.ms[name] = self.ms.get(name, 0.0) + (now - self._t) * 1e3
         self._t = now
+
+
+def drop_off_plane(points: np.ndarray, labels: np.ndarray, mads: float) -> np.ndarray:
+    """Labels with each region's points farther from its plane than ``mads`` robust sigmas unset (-1).
+
+    Where a region meets another surface its last samples straddle both (a block
+    median across a corner lies between them) and their normals lean. L0 makes a
+    region's normals one, their mean: the floor before a riser at 0.45 m came out
+    tilted by 2.7 degrees and the rises 9 mm short. The plane the distances are
+    taken from is fitted to the region's inner half, which the lean does not reach.
+    """
+    out = labels.copy()
+    for g in range(int(labels.max()) + 1):
+        idx = np.flatnonzero(labels == g)
+        if len(idx) < 20:
+            continue
+        q = points[idx]
+        normal, centroid, _ = fit_plane(q)
+        r = (q - centroid) @ normal
+        inner = np.abs(r) <= np.median(np.abs(r))
+        normal, centroid, _ = fit_plane(q[inner])
+        r = (q - centroid) @ normal
+        sigma = 1.4826 * np.median(np.abs(r - np.median(r)))
+        out[idx[np.abs(r - np.median(r)) > mads * max(sigma, 1e-4)]] = -1
+    return out
 
 
 def _region_knn(points: np.ndarray, labels: np.ndarray, k: int, idx: np.ndarray):
@@ -145,11 +171,14 @@ def measure_cloud(
     pitch_rad: float | None = None,
     params: PerceptionParams = PerceptionParams(),
     reference: bool = False,
+    camera_height_m: float | None = None,
 ) -> Measurement:
     """Measure the stairs in an (N, 3) cloud in metres, in the cloud's own frame.
 
     ``pitch_rad`` (camera pitch down from horizontal) fixes the ground frame exactly;
     without it the frame comes from ``up_hint`` refined by the tread normals.
+    ``camera_height_m`` (above the floor the wearer stands on), when known, checks
+    that the first step found is the first one (see :func:`stairs.extract_stairs`).
     ``reference=True`` runs the straightforward version (loop region growing, dense
     L0 solves at every step) for the benchmark baseline.
     """
@@ -171,6 +200,8 @@ def measure_cloud(
                   params.plane_factor, params.multiple, params.min_points, curvature, params.max_curvature)
     timer.lap("regions")
 
+    if params.off_plane_mads > 0:
+        labels = drop_off_plane(points, labels, params.off_plane_mads)
     fits = []
     solves = 0
     if labels.max() >= 0:
@@ -203,7 +234,7 @@ def measure_cloud(
     planes = [rotate_plane(n, c, q, rms, rot) for n, c, q, rms in fits]
     timer.lap("planes")
 
-    model = extract_stairs(planes, params.stairs)
+    model = extract_stairs(planes, params.stairs, None if camera_height_m is None else -camera_height_m)
     timer.lap("stairs")
     timer.ms["total"] = sum(timer.ms.values())
     return Measurement(model, rot, planes, labels, points, timer.ms, solves)
@@ -216,11 +247,13 @@ def measure_depth(
     pitch_rad: float | None = None,
     params: PerceptionParams = PerceptionParams(),
     roi: RegionOfInterest = RegionOfInterest(),
+    camera_height_m: float | None = None,
 ) -> Measurement:
     """Measure the stairs in a full depth frame (metres along the optical axis, 0 = no data).
 
     The frame's region of interest is chosen here (see :class:`RegionOfInterest`);
     the ground frame for it comes from ``pitch_rad`` when given, else from the hint.
+    ``camera_height_m``: as for :func:`measure_cloud`.
     """
     t0 = time.perf_counter()
     if depth_m.shape != (intrinsics.height, intrinsics.width):
@@ -240,7 +273,7 @@ def measure_depth(
     points = depth_to_points(depth_m, intrinsics, stride=stride, blocks=wanted)
     points = points[select_region(points @ rot.T, roi)]
     prep_ms = (time.perf_counter() - t0) * 1e3
-    m = measure_cloud(points, up_hint=up_hint, pitch_rad=pitch_rad, params=params)
+    m = measure_cloud(points, up_hint=up_hint, pitch_rad=pitch_rad, params=params, camera_height_m=camera_height_m)
     m.timing_ms["prepare"] = m.timing_ms.get("prepare", 0.0) + prep_ms
     m.timing_ms["total"] += prep_ms
     return m

@@ -70,6 +70,10 @@ class StairModel:
     treads: list[Plane] = field(default_factory=list)
     risers: list[Plane] = field(default_factory=list)
     reason: str = ""
+    # Heights (ground frame) of the level the first step starts from (None where it is not seen)
+    # and of the one it leads to.
+    base_z_m: float | None = None
+    first_top_z_m: float | None = None
 
     @property
     def rise_m(self) -> float | None:
@@ -270,6 +274,9 @@ def _ascending(treads: list[Plane], risers: list[Plane], axis: np.ndarray, ext: 
         model.corners = np.array([[c @ axis, c[2]] for c in corners])
     if used_r:
         model.distance_to_first_step_m = float(used_r[0].centroid @ axis)
+    if steps:
+        model.base_z_m = float(model.corners[0][1]) if steps[0].rise_m is not None else None
+        model.first_top_z_m = float(model.corners[1 if steps[0].rise_m is not None else 0][1])
     return model
 
 
@@ -357,6 +364,7 @@ def _ascending_treads(treads: list[Plane], risers: list[Plane], axis: np.ndarray
     model.corners = np.array(corners).reshape(-1, 2)
     if steps:
         model.distance_to_first_step_m = noses[1]
+        model.base_z_m, model.first_top_z_m = _height(chain[0]), _height(chain[1])
     return model
 
 
@@ -379,7 +387,33 @@ def _descending(treads: list[Plane], axis: np.ndarray, ext: dict[int, _Extent], 
     model.corners = np.array(corners).reshape(-1, 2)
     if steps:
         model.distance_to_first_step_m = noses[0]
+        model.base_z_m, model.first_top_z_m = _height(chain[0]), _height(chain[1])
     return model
+
+
+def _with_nearer_steps(chain: StairModel, by_treads: StairModel, p: StairParams) -> StairModel:
+    """The riser/tread chain with the steps before its first riser that only the treads show.
+
+    A riser looked down on steeply can be too short in the image for a plane (the
+    nearest, seen from 0.35 m at 52 degrees): the chain then starts at the next
+    riser, and its first step would be the second. The treads still show the
+    step below: a tread chain whose nosings come nearer, up to a tread level with
+    the bottom of the chain's first step, supplies those steps.
+    """
+    if chain.distance_to_first_step_m is None or not by_treads.steps or chain.steps[0].rise_m is None:
+        return chain
+    start, bottom = chain.distance_to_first_step_m, chain.corners[0][1]
+    # by_treads.corners: two per step, [nosing, height below] then [nosing, height above].
+    near = [k for k in range(len(by_treads.steps)) if by_treads.corners[2 * k][0] < start - p.edge_gap_m]
+    if not near or abs(by_treads.corners[2 * near[-1] + 1][1] - bottom) > p.merge_tol_m:
+        return chain
+    k = near[-1]
+    chain.steps = by_treads.steps[:k + 1] + chain.steps
+    chain.corners = np.vstack([by_treads.corners[:2 * k + 2], chain.corners])
+    chain.treads = [t for t in by_treads.treads[:k + 1] if all(t is not c for c in chain.treads)] + chain.treads
+    chain.distance_to_first_step_m = by_treads.distance_to_first_step_m
+    chain.base_z_m, chain.first_top_z_m = by_treads.base_z_m, by_treads.first_top_z_m
+    return chain
 
 
 def _confidence(model: StairModel) -> float:
@@ -402,8 +436,15 @@ def _parallel_family(planes: list[Plane], coords: list[np.ndarray], p: StairPara
     return planes
 
 
-def extract_stairs(planes: list[Plane], params: StairParams = StairParams()) -> StairModel:
-    """The staircase (or its absence, with the reason) among planes in the ground frame."""
+def extract_stairs(planes: list[Plane], params: StairParams = StairParams(),
+                   floor_z_m: float | None = None) -> StairModel:
+    """The staircase (or its absence, with the reason) among planes in the ground frame.
+
+    ``floor_z_m``: the height of the floor the wearer stands on, when known (minus
+    the camera's height). The first step found must then start from it: else the
+    nearest step is not in view, the first one found may be the second, and the
+    distance to the first step is None (see :func:`_check_first_step`).
+    """
     treads, risers = classify(planes, params)
     classified = {id(pl) for pl in treads + risers}
     treads = _merge_by(treads, _height, params.merge_tol_m)
@@ -426,11 +467,12 @@ def extract_stairs(planes: list[Plane], params: StairParams = StairParams()) -> 
         return sum(s.rise_m is not None for s in m.steps), sum(s.run_m is not None for s in m.steps)
 
     best = _ascending(treads, risers, axis, ext, params)
+    others = [pl for pl in planes if pl.rms_m <= params.max_rms_m and id(pl) not in classified]
+    by_treads = _ascending_treads(treads, risers, axis, ext, params, _rows_across(others, axis, params))
     if score(best)[0] < 2:
-        others = [pl for pl in planes if pl.rms_m <= params.max_rms_m and id(pl) not in classified]
-        candidates = [best, _ascending_treads(treads, risers, axis, ext, params, _rows_across(others, axis, params)),
-                      _descending(treads, axis, ext, params)]
-        best = max(candidates, key=score)
+        best = max([best, by_treads, _descending(treads, axis, ext, params)], key=score)
+    else:
+        best = _with_nearer_steps(best, by_treads, params)
     if not any(s.rise_m is not None for s in best.steps):
         return StairModel(False, None, axis=axis, treads=treads, risers=risers, reason="no plausible step")
     if len(best.steps) == 1:
@@ -440,4 +482,29 @@ def extract_stairs(planes: list[Plane], params: StairParams = StairParams()) -> 
                               reason="a single step narrower than a curb")
     best.detected = True
     best.confidence = _confidence(best)
+    if floor_z_m is not None:
+        _check_first_step(best, floor_z_m)
     return best
+
+
+def _check_first_step(model: StairModel, floor_z_m: float) -> None:
+    """Unset the distance to the first step unless that step starts from the floor (within half a rise).
+
+    Looked down on steeply, the nearest riser or the floor before it can be too
+    thin in the image for a plane, and going down the floor's edge can be below
+    the image: the step found first is then the second, and a plan from it would
+    walk into the first. Where the level below a riser is not seen, the level it
+    leads to, a rise lower, stands for it. The steps found are kept, nearest first.
+    """
+    rise = model.rise_m
+    base = model.base_z_m
+    if base is None and model.first_top_z_m is not None:
+        base = model.first_top_z_m - (rise if model.direction == "ascending" else -rise)
+    if base is not None and abs(base - floor_z_m) <= 0.5 * rise:
+        return
+    model.distance_to_first_step_m = None
+    if base is None:
+        model.reason = "the first step is not in view: the level it starts from is not seen"
+    else:
+        model.reason = (f"the first step is not in view: the nearest step found starts "
+                        f"{abs(base - floor_z_m) * 1e3:.0f} mm {'above' if base > floor_z_m else 'below'} the floor")

@@ -68,6 +68,8 @@ class Scene:
     ``kind``: "stairs" (``direction`` ascending or descending), "flat", "ramp"
     (``ramp_deg`` up from ``first_step_m``), "curb" (one step up, a deep platform
     behind) or "clutter" (boxes and poles on a floor, seeded by ``seed``).
+    ``rises_m``, when given, is each step's own rise, nearest first (``steps`` of
+    them); ``rise_m`` is then unused by the geometry.
     """
 
     kind: str = "stairs"
@@ -81,12 +83,19 @@ class Scene:
     legs: bool = False
     ramp_deg: float = 6.0
     seed: int = 0
+    rises_m: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if self.kind not in ("stairs", "flat", "ramp", "curb", "clutter"):
             raise ValueError(f"unknown scene kind {self.kind!r}")
         if self.direction not in ("ascending", "descending"):
             raise ValueError(f"unknown direction {self.direction!r}")
+        if self.rises_m and (len(self.rises_m) != self.steps or min(self.rises_m) <= 0):
+            raise ValueError(f"rises_m needs {self.steps} positive rises (one per step), got {self.rises_m}")
+
+    def step_rises_m(self) -> list[float]:
+        """Each step's rise (m), nearest first."""
+        return list(self.rises_m) if self.rises_m else [self.rise_m] * self.steps
 
     @property
     def has_stairs(self) -> bool:
@@ -96,19 +105,19 @@ class Scene:
         """(M, 7) boxes: x0, x1, y0, y1, z0, z1, yaw (rad, about the box centre)."""
         big, w = 50.0, self.width_m / 2.0
         d, h, r = self.first_step_m, self.rise_m, self.run_m
+        tops = np.cumsum(self.step_rises_m())  # tread i's height above (or depth below) the floor
         out: list[list[float]] = []
         if self.kind == "stairs" and self.direction == "descending":
             out.append([-big, d, -big, big, -big, 0.0, 0.0])
             for i in range(1, self.steps + 1):
                 x1 = d + i * r if i < self.steps else big
-                out.append([d + (i - 1) * r, x1, -w, w, -big, -i * h, 0.0])
-            out.append([d, big, -big, big, -big, -self.steps * h - 1.0, 0.0])
+                out.append([d + (i - 1) * r, x1, -w, w, -big, -tops[i - 1], 0.0])
+            out.append([d, big, -big, big, -big, -tops[-1] - 1.0, 0.0])
         else:
             out.append([-big, big, -big, big, -big, 0.0, 0.0])
         if self.kind == "stairs" and self.direction == "ascending":
             for i in range(1, self.steps + 1):
-                x1 = d + i * r if i < self.steps else d + i * r + 1.0
-                out.append([d + (i - 1) * r, x1 if i < self.steps else big, -w, w, 0.0, i * h, 0.0])
+                out.append([d + (i - 1) * r, d + i * r if i < self.steps else big, -w, w, 0.0, tops[i - 1], 0.0])
         elif self.kind == "curb":
             out.append([d, big, -w, w, 0.0, h, 0.0])
         elif self.kind == "clutter":
