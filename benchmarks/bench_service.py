@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
             ref["seconds"] = args.reference_s
         for layout in (LAYOUTS if args.layout == "both" else [args.layout]):
             raw = tomllib.loads((REPO / "config" / "mock.toml").read_text())
-            raw["camera"] = {"driver": "replay", "fps": 30, "loop": True, "files": files}
+            raw["camera"] = {"driver": "replay", "fps": 30, "loop": True, "files": files, "mount_height_mm": 1100}
             raw["telemetry"]["listen"] = ["tcp/127.0.0.1:17449"]
             raw["service"].update(LAYOUTS[layout])
             for section, name, value in overrides:

@@ -45,6 +45,8 @@ KEYS: dict[str, dict[str, Key]] = {
         "disconnect_at_s": Key((int, float), -1.0, "mock fault: unplug at this time (s, < 0 = never)"),
         "reconnect_after_s": Key((int, float), -1.0, "mock fault: plug back in after this long (s, < 0 = never)"),
         "seed": Key(int, 0, "mock: noise seed"),
+        "mount_height_mm": Key((int, float), 0.0, "the camera's height above the floor the wearer stands on "
+                               "(fitted per wearer): the first step found must start from that floor; 0 = unknown"),
     },
     "imu": {
         "driver": Key(str, "mock", "witmotion (a WT901-family IMU on a serial port) or mock (a pty writer)"),

@@ -23,9 +23,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _config(tmp_path, **overrides):
-    """config/mock.toml with a short, quick climb, a free zenoh port and the given overrides."""
+def _config(tmp_path, replace=(), **overrides):
+    """config/mock.toml with a short, quick climb, a free zenoh port, the given overrides (lines added to a
+    section) and replacements ((old, new) pairs of text)."""
     text = (REPO / "config" / "mock.toml").read_text()
+    for old, new in replace:
+        assert old in text, old
+        text = text.replace(old, new)
     port = _free_port()
     text = text.replace('listen = ["tcp/127.0.0.1:7447"]', f'listen = ["tcp/127.0.0.1:{port}"]')
     text = text.replace('channel = "/tmp/exo-stairs-mock-can"', f'channel = "{tmp_path / "can"}"')
@@ -41,13 +45,13 @@ def _config(tmp_path, **overrides):
     return load_config(path), port
 
 
-def _watch_status(port, seen):
+def _watch_status(port, seen, key="status"):
     import zenoh
 
     from exo_service.service.telemetry import zenoh_config
 
     session = zenoh.open(zenoh_config("peer", [], [f"tcp/127.0.0.1:{port}"]))
-    session.declare_subscriber("exo/exo1/status", lambda s: seen.append(json.loads(s.payload.to_bytes())))
+    session.declare_subscriber(f"exo/exo1/{key}", lambda s: seen.append(json.loads(s.payload.to_bytes())))
     return session
 
 
@@ -118,6 +122,27 @@ def test_climb_completes_and_measures_the_scene(tmp_path):
     assert seen and seen[-1]["state"] == "finished"
 
 
+def test_stairs_whose_first_edge_is_out_of_view_are_never_climbed(tmp_path):
+    # Going down, the wearer stops with the floor's edge below the image: the first tread seen looks like
+    # the floor, and without the camera's height its far edge would be taken for the first one.
+    cfg, port = _config(tmp_path, replace=[('direction = "ascending"', 'direction = "descending"'),
+                                           ("first_step_mm = 350 ", "first_step_mm = 220 ")])
+    stairs = []
+    svc = ExoService(cfg)
+    try:
+        svc.start()
+        session = _watch_status(port, stairs, "stairs")
+        summary = svc.run(6.0)
+    finally:
+        svc.stop()
+        session.close()
+    assert summary["state"] == "standing" and summary["stairs"] is None and summary["steps_climbed"] == 0
+    assert not summary["planning_ms"] and not summary["faults"]
+    late = [m for m in stairs if m.get("detected")][-5:]
+    assert late and all(m["direction"] == "descending" and m["distance_to_first_step_mm"] is None and
+                        "first step is not in view" in m["reason"] for m in late), late
+
+
 def _fault_case(tmp_path, overrides, inject, expect):
     cfg, port = _config(tmp_path, **overrides)
     summary, log, seen = _run(cfg, tmp_path, 12.0, inject, port)
@@ -171,6 +196,10 @@ def test_bad_config_fails_fast(tmp_path):
         load_config(bad)
     bad.write_text("[servce]\n")
     with pytest.raises(ConfigError, match="servce: unknown section"):
+        load_config(bad)
+    mock = (REPO / "config" / "mock.toml").read_text()
+    bad.write_text(mock.replace("mount_height_mm = 1100", "mount_height_mm = -1"))
+    with pytest.raises(ConfigError, match="camera.mount_height_mm: must be 0"):
         load_config(bad)
     with pytest.raises(ConfigError, match="no such file"):
         load_config(tmp_path / "nope.toml")

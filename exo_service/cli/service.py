@@ -62,7 +62,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
             line = (f"state {st.get('state', '?'):<16} loop {st.get('loop_rate_hz') or 0:6.1f} Hz  "
                     f"p99 {st.get('jitter_p99_ms') or 0:5.2f} ms  overruns {st.get('overruns', 0)}  "
                     f"stairs {stairs.get('direction')} {stairs.get('riser_height_mm')} x "
-                    f"{stairs.get('tread_depth_mm')} mm"
+                    f"{stairs.get('tread_depth_mm')} mm" + (f" ({stairs['reason']})" if stairs.get("reason") else "") +
                     f"  q {[round(v, 2) for v in sp.get('q', [])]}  faults {st.get('faults', [])}")
             if args.once:
                 print(json.dumps(latest))

@@ -126,6 +126,10 @@ def validate_config(raw: dict[str, Any], src: str) -> dict[str, Any]:
         v = cfg["safety"][key]
         if len(v) != 2 or not all(isinstance(x, (int, float)) for x in v) or not v[0] < v[1]:
             raise ConfigError(f"safety.{key}", f"must be [low, high] degrees, got {v}", src)
+    height = cfg["camera"]["mount_height_mm"]
+    if not 0 <= height <= 2500:
+        raise ConfigError("camera.mount_height_mm", f"must be 0 (unknown) or the camera's height above the floor "
+                                                    f"in mm, up to 2500; got {height}", src)
     for key in ("listen", "connect"):
         for ep in cfg["telemetry"][key]:
             if not isinstance(ep, str) or "/" not in ep:

@@ -72,7 +72,7 @@ def warm_up() -> list:
 
     pitch = np.deg2rad(45.0)
     frame = render(Scene(), Pose(height_m=1.1, pitch_deg=45.0), seed=0)
-    return [measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=pitch) for _ in range(3)]
+    return [measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=pitch, camera_height_m=1.1) for _ in range(3)]
 
 
 def _worker(cfg: dict, pitch, want_step, requests, results: mp.Queue, stop) -> None:
@@ -84,6 +84,8 @@ def _worker(cfg: dict, pitch, want_step, requests, results: mp.Queue, stop) -> N
     from exo_service.service.scene import mock_scene_and_walk
 
     warm_up()  # before the camera streams: no frame waits for it
+    # Known, it rules out a staircase whose nearest step is out of view (its first step would be the second).
+    height = cfg["camera"]["mount_height_mm"] / 1000.0 or None
     scene, walk = mock_scene_and_walk(cfg)
     cam = make_camera(cfg["camera"], scene, walk, cfg["source"])
     try:
@@ -116,9 +118,10 @@ def _worker(cfg: dict, pitch, want_step, requests, results: mp.Queue, stop) -> N
         t0 = time.monotonic()
         try:
             if frame.points_m is not None:
-                m = measure_cloud(frame.points_m, pitch_rad=p if np.isfinite(p) else None)
+                m = measure_cloud(frame.points_m, pitch_rad=p if np.isfinite(p) else None, camera_height_m=height)
             else:
-                m = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=p if np.isfinite(p) else None)
+                m = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=p if np.isfinite(p) else None,
+                                  camera_height_m=height)
             row = measurement_dict(f"frame{frame.seq}", m)
         except ValueError as exc:
             row = {"detected": False, "error": str(exc)}

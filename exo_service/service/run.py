@@ -96,6 +96,9 @@ class ExoService:
         a process sharing the CPU (perception) cannot keep one from giving it back.
         """
         s = self.cfg["service"]
+        if not self.cfg["camera"]["mount_height_mm"]:
+            log.warning("camera.mount_height_mm is not set: a staircase whose nearest step is out of view "
+                        "cannot be told from one that starts at the next step")
         # Compiling the loop's GIL-free spin holds the interpreter for about 0.2 s: before the device readers
         # start, which it kept from their bytes (an IMU gap of 177 ms at the start of a bench run).
         self._loop = FixedRate(s["rate_hz"], s["spin_s"])
@@ -268,7 +271,7 @@ class ExoService:
                     if self.telemetry:
                         self.telemetry.push("stairs", {k: res.get(k) for k in (
                             "detected", "direction", "riser_height_mm", "tread_depth_mm", "steps",
-                            "distance_to_first_step_mm", "confidence", "seq", "compute_ms")})
+                            "distance_to_first_step_mm", "confidence", "reason", "seq", "compute_ms")})
                     if res.get("confirmed") and self.sm.mode is Mode.STANDING:
                         self.stairs = res["confirmed"]
                         self._confirm_frame_t, self._confirm_done_t = res["t_frame"], res["t_done"]
