@@ -201,6 +201,9 @@ def test_bad_config_fails_fast(tmp_path):
     bad.write_text(mock.replace("mount_height_mm = 1100", "mount_height_mm = -1"))
     with pytest.raises(ConfigError, match="camera.mount_height_mm: must be 0"):
         load_config(bad)
+    bad.write_text(mock.replace("rise_mm = 150\n", "rise_mm = 150\nrises_mm = [150]\n"))
+    with pytest.raises(ConfigError, match=r"scene.rises_mm: must be 2 positive rises \(scene.steps\)"):
+        load_config(bad)
     with pytest.raises(ConfigError, match="no such file"):
         load_config(tmp_path / "nope.toml")
 
@@ -250,6 +253,43 @@ def test_fusion_confirms_only_what_every_frame_agrees_on():
     assert fuse([_frame(150, 280, distance=d) for d in (352, 350, 351)], 3, 8.0)["distance_to_first_step_mm"] == 351
     assert fuse([_frame(150, 280, first_rise=r) for r in (150, 165, 150)], 3, 8.0) is None
     assert fuse([_frame(150, 280, first_rise=r) for r in (150, None, 150)], 3, 8.0) is None
+
+
+def test_fusion_keeps_each_step_every_frame_agrees_on():
+    from exo_service.service.perception_worker import fuse
+
+    def frame(*steps):
+        return dict(_frame(160, 280), steps=[{"rise_mm": r, "run_mm": w} for r, w in steps])
+
+    agreed = fuse([frame((150, 280), (175, 281), (170, None)), frame((151, 279), (174, 282)),
+                   frame((150, 280), (190, 280), (171, None))], 3, 8.0)
+    # The steps all saw, each value their median where agreed: the second rise was seen as 190 once.
+    assert agreed["steps"] == [{"rise_mm": 150, "run_mm": 280}, {"rise_mm": None, "run_mm": 281}]
+
+
+def test_later_steps_take_their_own_rise_as_seen_before_the_climb(tmp_path):
+    from exo_service.service.planner_worker import gait_params, plan_step
+
+    params = gait_params(load_config(REPO / "config" / "mock.toml"))
+    origin = {"riser_height_mm": 162.0, "tread_depth_mm": 280.0, "direction": "ascending",
+              "distance_to_first_step_mm": 350.0, "steps": [{"rise_mm": 150.0, "run_mm": 280.0},
+                                                            {"rise_mm": 175.0, "run_mm": None}]}
+    newer = dict(origin, riser_height_mm=160.0, tread_depth_mm=276.0, steps=[{"rise_mm": 170.0, "run_mm": None}])
+    assert plan_step(1, 3, origin, params).spec.rises_m[0] == pytest.approx(0.150)
+    two = plan_step(2, 3, newer, params, origin)
+    assert two.spec.rises_m[0] == pytest.approx(0.175)  # its own, not newer's first entry (which riser?)
+    assert two.spec.runs_m[0] == pytest.approx(0.276)  # the newest median
+    # Beyond what the climb's first measurement saw: the newest median.
+    assert plan_step(3, 3, newer, params, origin).spec.rises_m[0] == pytest.approx(0.160)
+
+
+def test_an_uneven_staircase_is_climbed_step_by_step(tmp_path):
+    cfg, _ = _config(tmp_path, replace=[("rise_mm = 150\n", "rise_mm = 150\nrises_mm = [150, 175]\n")])
+    summary, log, _ = _run(cfg, tmp_path, None)
+    assert summary["state"] == "finished" and summary["steps_climbed"] == 2, summary["faults"]
+    planned = summary["planned_steps"]
+    assert abs(planned["1"]["rise_mm"] - 150) <= 3.0 and abs(planned["2"]["rise_mm"] - 175) <= 3.0, planned
+    _check_bus_is_safe(summary, log, cfg)
 
 
 def test_perception_warm_up_runs_the_whole_pipeline():

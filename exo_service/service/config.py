@@ -36,6 +36,7 @@ SERVICE_KEYS: dict[str, dict[str, Key]] = {
         "kind": Key(str, "stairs", "mock scene: stairs, flat, ramp, curb, clutter"),
         "direction": Key(str, "ascending", "ascending or descending"),
         "rise_mm": Key((int, float), 150.0, ""),
+        "rises_mm": Key(list, [], "each step's own rise, nearest first (steps of them); empty: rise_mm for all"),
         "run_mm": Key((int, float), 280.0, ""),
         "steps": Key(int, 3, ""),
         "first_step_mm": Key((int, float), 600.0, "from where the wearer stops to the first riser or edge"),
@@ -126,6 +127,11 @@ def validate_config(raw: dict[str, Any], src: str) -> dict[str, Any]:
         v = cfg["safety"][key]
         if len(v) != 2 or not all(isinstance(x, (int, float)) for x in v) or not v[0] < v[1]:
             raise ConfigError(f"safety.{key}", f"must be [low, high] degrees, got {v}", src)
+    rises = cfg["scene"]["rises_mm"]
+    if rises and (len(rises) != cfg["scene"]["steps"] or
+                  not all(isinstance(r, (int, float)) and not isinstance(r, bool) and r > 0 for r in rises)):
+        raise ConfigError("scene.rises_mm", f"must be {cfg['scene']['steps']} positive rises (scene.steps), "
+                                            f"got {rises}", src)
     height = cfg["camera"]["mount_height_mm"]
     if not 0 <= height <= 2500:
         raise ConfigError("camera.mount_height_mm", f"must be 0 (unknown) or the camera's height above the floor "

@@ -33,7 +33,8 @@ def fuse(history: list[dict], frames: int, tolerance_mm: float) -> dict | None:
     (then it is None): the median of a depth measured in some only could be one no
     frame saw. A wearer still walking up to the stairs is not agreed on either: at
     0.4 m/s and 15 fps the distance moves 27 mm a frame.
-    The rise and depth are the frames' medians; the distance and the steps are the newest frame's.
+    The rise and depth are the frames' medians, the distance the newest frame's. The steps are
+    those every frame saw, each value the frames' median where agreed, else None.
     """
     recent = history[-frames:]
     if len(recent) < frames or not all(h["detected"] for h in recent):
@@ -50,7 +51,13 @@ def fuse(history: list[dict], frames: int, tolerance_mm: float) -> dict | None:
     out = dict(recent[-1])
     out["riser_height_mm"] = float(np.median(rises))
     out["tread_depth_mm"] = float(np.median(runs)) if runs[0] is not None else None
+    out["steps"] = [{key: _median_if_agreed([h["steps"][i][key] for h in recent], tolerance_mm)
+                     for key in ("rise_mm", "run_mm")} for i in range(min(len(h["steps"]) for h in recent))]
     return out
+
+
+def _median_if_agreed(values: list, tolerance_mm: float) -> float | None:
+    return float(np.median(values)) if None not in values and _agreed(values, tolerance_mm) else None
 
 
 def step_count(confirmed: dict, cfg: dict) -> int:
@@ -97,6 +104,7 @@ def _worker(cfg: dict, pitch, want_step, requests, results: mp.Queue, stop) -> N
     freeze_heap()
     history: list[dict] = []
     latest = None  # the newest confirmed staircase
+    origin = None  # the one step 1 was planned from: its steps are indexed from the first
     count = planned = 0
     while not stop.is_set():
         if latest is not None and planned == 0:
@@ -105,7 +113,9 @@ def _worker(cfg: dict, pitch, want_step, requests, results: mp.Queue, stop) -> N
         # newest measurement. The planner process plans them; this one goes on measuring.
         if latest is not None and planned < min(max(want_step.value, 1), count):
             planned += 1
-            requests.send({"step": planned, "count": count, "latest": latest, "t_requested": time.monotonic()})
+            origin = latest if planned == 1 else origin
+            requests.send({"step": planned, "count": count, "latest": latest, "origin": origin,
+                           "t_requested": time.monotonic()})
         status, frame = cam.read()
         if not status.ok:
             results.put({"kind": "fault", "message": status.message})

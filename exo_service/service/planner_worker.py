@@ -31,6 +31,8 @@ def _publish_plan(plan, step: int, count: int, results: mp.Queue, segments: list
     segments.append(shm)
     results.put({"kind": "plan", "step": step, "count": count, "shm": shm.name, "n": n, "rate_hz": plan.rate_hz,
                  "duration": plan.duration, "t_done": time.monotonic(), **(times or {}),
+                 "rise_mm": plan.spec.rises_m[0] * 1e3,
+                 "run_mm": None if plan.spec.runs_m[0] is None else plan.spec.runs_m[0] * 1e3,
                  "phases": [(ph.name, ph.leg, ph.t_start, ph.t_start + ph.duration) for ph in plan.phases]})
 
 
@@ -47,15 +49,19 @@ def gait_params(cfg: dict):
                       knee_limits_rad=tuple(np.deg2rad(sf["knee_limits_deg"])))
 
 
-def plan_step(step: int, count: int, latest: dict, params):
+def plan_step(step: int, count: int, latest: dict, params, origin: dict | None = None):
     """The plan of ``step`` (1-based) of ``count``: from standing to standing on its tread.
 
     Step 1 starts at the measured distance to the first edge, with that step's own
     rise when measured. A later step starts where the previous one left the feet
-    (its landing point on the tread), and takes the rise and run of ``latest``, the
-    newest confirmed measurement: the camera has moved on by then, so which riser
-    its first entry is would be a guess, but the staircase's medians are not. A climb
-    of more than one step needs the run: unmeasured, the step is refused.
+    (its landing point on the tread), and takes the run of ``latest``, the newest
+    confirmed measurement, and its own rise as ``origin`` (the measurement step 1 was
+    planned from, seen from where the climb began) has it, else ``latest``'s: the
+    camera has moved on since, so which riser ``latest``'s first entry is would be
+    a guess, but the staircase's medians are not, and ``origin``'s steps are indexed
+    from the first. Runs are medians always: a far tread, partly seen, measured up
+    to 9 mm short where the rises were within 1.5 mm. A climb of more than one step
+    needs the run: unmeasured, the step is refused.
     Steps end with the feet together and the legs straight, so consecutive plans join.
     """
     from exo_service.gait.kinematics import GaitError
@@ -67,14 +73,20 @@ def plan_step(step: int, count: int, latest: dict, params):
         # Where the next riser stands decides where the foot may land: never a guess.
         raise GaitError(f"the tread depth was not measured, and the climb has {count} steps")
     run = (latest["tread_depth_mm"] or 0.0) / 1000.0
+    own = _own_rise_mm(latest if step == 1 else origin, step)
+    rise = own / 1000.0 if own is not None else rise
     if step == 1:
-        first = latest["steps"][0] if latest["steps"] else {}
-        rise = (first.get("rise_mm") or rise * 1000.0) / 1000.0
         edge = latest["distance_to_first_step_mm"] / 1000.0
     else:
         edge = run - landing_offset_m(params)
     last = step == count
     return plan_stairs(StairSpec((rise,), (None if last else run,), edge, latest["direction"]), params)
+
+
+def _own_rise_mm(measured: dict | None, step: int) -> float | None:
+    """Step ``step``'s own rise in ``measured`` (its steps nearest first, from the first), if measured."""
+    steps = measured["steps"] if measured is not None else []
+    return steps[step - 1].get("rise_mm") if step <= len(steps) else None
 
 
 def _warm_up(params) -> None:
@@ -104,8 +116,9 @@ def _planner(cfg: dict, requests, results: mp.Queue, stop) -> None:
             continue  # after a refused step nothing further is planned: the loop holds on the fault
         t_started = time.monotonic()
         try:
-            _publish_plan(plan_step(req["step"], req["count"], req["latest"], params), req["step"], req["count"],
-                          results, segments, {"t_requested": req["t_requested"], "t_started": t_started})
+            plan = plan_step(req["step"], req["count"], req["latest"], params, req.get("origin"))
+            _publish_plan(plan, req["step"], req["count"], results, segments,
+                          {"t_requested": req["t_requested"], "t_started": t_started})
         except GaitError as exc:
             refused = True
             results.put({"kind": "fault", "message": f"gait: step {req['step']} refused: {exc}"})

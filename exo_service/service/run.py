@@ -60,6 +60,7 @@ class ExoService:
         # Where it went: the frame measured, the plan requested, waiting for the planner, planning, reaching the loop.
         self.frame_to_plan_parts_ms: dict[str, float] = {}
         self.planning_ms: dict[str, float] = {}  # per step, the planner's own time (step 1 once took 3.3 s)
+        self.planned_steps: dict[str, dict] = {}  # per step, the rise and run it was planned for (mm)
         # The newest measurements' frame-to-result latency and compute time (ms), bounded for long runs.
         self.perception_latency_ms: deque[float] = deque(maxlen=100_000)
         self.perception_compute_ms: deque[float] = deque(maxlen=100_000)
@@ -243,6 +244,7 @@ class ExoService:
                         plan = StepPlan(res)
                         self.step_plans[plan.step] = plan
                         self.planning_ms[str(plan.step)] = (res["t_done"] - res["t_started"]) * 1e3
+                        self.planned_steps[str(plan.step)] = {"rise_mm": res["rise_mm"], "run_mm": res["run_mm"]}
                         if plan.step == 1 and self._confirm_frame_t is not None:
                             # Until the loop has the plan, it cannot climb: counted to here, not to its publishing.
                             received = time.monotonic()
@@ -373,7 +375,7 @@ class ExoService:
                 "direction": self.stairs["direction"], "distance_to_first_step_mm":
                     self.stairs["distance_to_first_step_mm"]},
             "scene": {"riser_height_mm": sc["rise_mm"], "tread_depth_mm": sc["run_mm"], "steps": sc["steps"],
-                      "direction": sc["direction"]},
+                      "direction": sc["direction"], "rises_mm": sc["rises_mm"] or [sc["rise_mm"]] * sc["steps"]},
             "motor_limits_rad": {str(j.motor_id): sorted([j.to_motor(float(self.limits.lower[k])),
                                                           j.to_motor(float(self.limits.upper[k]))])
                                  for k, j in enumerate(joints)},
@@ -381,7 +383,7 @@ class ExoService:
                                       for j in joints},
             "encoding_position_range_rad": {str(j.motor_id): [j.ranges.p_min, j.ranges.p_max] for j in joints},
             "frame_to_plan_ms": self.frame_to_plan_ms, "frame_to_plan_parts_ms": self.frame_to_plan_parts_ms,
-            "planning_ms": self.planning_ms,
+            "planning_ms": self.planning_ms, "planned_steps": self.planned_steps,
             "perception_latency_ms_p50": float(np.median(lat)) if lat else None,
             "frames_measured": self.frames_measured,
             "faults": self.faults, "safety": {"clamps": self.safety.clamps, "rate_limits": self.safety.rate_limits},

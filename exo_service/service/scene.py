@@ -9,7 +9,8 @@ from exo_service.perception.synthetic import Scene
 def mock_scene_and_walk(cfg: dict) -> tuple[Scene, ScriptedWalk]:
     sc = cfg["scene"]
     scene = Scene(kind=sc["kind"], direction=sc["direction"], rise_m=sc["rise_mm"] / 1000.0,
-                  run_m=sc["run_mm"] / 1000.0, steps=sc["steps"], first_step_m=sc["first_step_mm"] / 1000.0)
+                  run_m=sc["run_mm"] / 1000.0, steps=sc["steps"], first_step_m=sc["first_step_mm"] / 1000.0,
+                  rises_m=tuple(r / 1000.0 for r in sc["rises_mm"]))
     walk = ScriptedWalk(height_m=sc["camera_height_mm"] / 1000.0, pitch_deg=sc["pitch_deg"], start_gap_m=0.4,
                         stand_s=1e9, rise_m=scene.rise_m, run_m=scene.run_m, steps=scene.steps,
                         direction=scene.direction, bob_deg=0.0)
