@@ -18,7 +18,7 @@ import numpy as np
 
 from exo_service.perception.l0 import L0Params
 from exo_service.perception.pipeline import PerceptionParams, measure_cloud, measure_depth
-from exo_service.perception.synthetic import Pose, Scene, StereoCamera, render
+from exo_service.perception.synthetic import Pose, Scene, StereoCamera, near_edge_scenes, render
 
 Y_UP = np.array([0.0, 1.0, 0.0])
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
@@ -121,25 +121,13 @@ def synthetic_suite(count: int, use_pitch: bool) -> dict:
     return {"rows": rows, "summary": summarise(rows)}
 
 
-def _view_bottom_m(pose: Pose) -> float:
-    """Where the bottom row of the image meets the floor, ahead of the camera."""
-    cam = StereoCamera()
-    return pose.height_m / np.tan(np.deg2rad(pose.pitch_deg) + np.arctan((cam.height / 2) / cam.intrinsics().fy))
-
-
 def near_suite(count: int, seed: int = 7) -> dict:
     """Stairs whose first edge is near the bottom of the image (2 cm below it to 12 cm beyond), as a wearer
     standing close sees them: is the first step found the first one? With the camera's height and without."""
-    rng = np.random.default_rng(seed)
     out = {"scenes": count}
     tallies = {True: {"right": 0, "unknown": 0, "wrong": 0, "rise_errs": []},
                False: {"right": 0, "unknown": 0, "wrong": 0, "rise_errs": []}}
-    for i in range(count):
-        pose = Pose(height_m=rng.uniform(0.95, 1.3), pitch_deg=rng.uniform(35, 55), roll_deg=rng.uniform(-3, 3),
-                    yaw_deg=rng.uniform(-8, 8))
-        scene = Scene(direction="ascending" if i % 2 == 0 else "descending", rise_m=rng.uniform(0.12, 0.18),
-                      run_m=rng.uniform(0.25, 0.32), steps=int(rng.integers(3, 6)),
-                      first_step_m=_view_bottom_m(pose) + rng.uniform(-0.02, 0.12), seed=i)
+    for i, (scene, pose) in enumerate(near_edge_scenes(count, seed)):
         frame = render(scene, pose, seed=200 + i)
         for known, t in tallies.items():
             model = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=np.deg2rad(pose.pitch_deg),

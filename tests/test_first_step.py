@@ -4,20 +4,13 @@ import numpy as np
 import pytest
 
 from exo_service.perception.pipeline import PerceptionParams, drop_off_plane, measure_depth
-from exo_service.perception.synthetic import Pose, Scene, StereoCamera, render
+from exo_service.perception.synthetic import Pose, Scene, near_edge_scenes, render, view_bottom_m
 
 
 def _measure(scene: Scene, pose: Pose, seed: int = 0, height: bool = True, params=PerceptionParams()):
     frame = render(scene, pose, seed=seed)
     return measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=np.deg2rad(pose.pitch_deg), params=params,
                          camera_height_m=pose.height_m if height else None).model
-
-
-def _view_bottom_m(pose: Pose) -> float:
-    """Where the bottom row of the image meets the floor, ahead of the camera."""
-    cam = StereoCamera()
-    half = np.arctan((cam.height / 2) / cam.intrinsics().fy)
-    return pose.height_m / np.tan(np.deg2rad(pose.pitch_deg) + half)
 
 
 @pytest.mark.parametrize("steps", [2, 3, 4])
@@ -32,7 +25,7 @@ def test_a_first_riser_too_thin_for_a_plane_still_starts_the_staircase(steps):
 
 def test_a_descent_whose_edge_is_below_the_image_has_no_distance():
     pose = Pose(1.1, 48.0)
-    scene = Scene(direction="descending", rise_m=0.15, run_m=0.28, steps=3, first_step_m=_view_bottom_m(pose) - 0.02)
+    scene = Scene(direction="descending", rise_m=0.15, run_m=0.28, steps=3, first_step_m=view_bottom_m(pose) - 0.02)
     model = _measure(scene, pose)
     # The first tread seen is taken for the floor without the camera's height: the step found is the second.
     blind = _measure(scene, pose, height=False)
@@ -44,14 +37,8 @@ def test_a_descent_whose_edge_is_below_the_image_has_no_distance():
 
 
 def test_near_stairs_never_give_the_second_step_for_the_first():
-    rng = np.random.default_rng(7)
     known = 0
-    for i in range(16):
-        pose = Pose(height_m=rng.uniform(0.95, 1.3), pitch_deg=rng.uniform(35, 55), roll_deg=rng.uniform(-3, 3),
-                    yaw_deg=rng.uniform(-8, 8))
-        scene = Scene(direction="ascending" if i % 2 == 0 else "descending", rise_m=rng.uniform(0.12, 0.18),
-                      run_m=rng.uniform(0.25, 0.32), steps=int(rng.integers(3, 6)),
-                      first_step_m=_view_bottom_m(pose) + rng.uniform(-0.02, 0.12), seed=i)
+    for i, (scene, pose) in enumerate(near_edge_scenes(16)):
         model = _measure(scene, pose, seed=200 + i)
         assert model.detected, i
         if model.distance_to_first_step_m is not None:

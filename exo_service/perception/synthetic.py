@@ -229,6 +229,26 @@ def _raycast(dirs, origin, boxes, cylinders, ramp):
     return out
 
 
+def view_bottom_m(pose: Pose, camera: StereoCamera = StereoCamera()) -> float:
+    """How far ahead the bottom row of the image meets the floor (m), the camera ``pose.height_m`` above it."""
+    half = np.arctan((camera.height / 2) / camera.intrinsics().fy)
+    return pose.height_m / np.tan(np.deg2rad(pose.pitch_deg) + half)
+
+
+def near_edge_scenes(count: int, seed: int = 7) -> list[tuple[Scene, Pose]]:
+    """Seeded staircases, up and down alternately, whose first edge is near the bottom of the image (2 cm
+    short of it to 12 cm beyond): as a wearer standing close to the stairs sees them."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(count):
+        pose = Pose(height_m=rng.uniform(0.95, 1.3), pitch_deg=rng.uniform(35, 55), roll_deg=rng.uniform(-3, 3),
+                    yaw_deg=rng.uniform(-8, 8))
+        out.append((Scene(direction="ascending" if i % 2 == 0 else "descending", rise_m=rng.uniform(0.12, 0.18),
+                          run_m=rng.uniform(0.25, 0.32), steps=int(rng.integers(3, 6)),
+                          first_step_m=view_bottom_m(pose) + rng.uniform(-0.02, 0.12), seed=i), pose))
+    return out
+
+
 def render(scene: Scene, pose: Pose, camera: StereoCamera = StereoCamera(), seed: int = 0) -> Frame:
     """Render one noisy depth frame (metres, optical z; 0 = no measurement)."""
     intr = camera.intrinsics()
