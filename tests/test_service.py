@@ -424,8 +424,14 @@ def test_with_realtime_the_helper_threads_run_fifo_below_the_loop(tmp_path):
         for t in helpers:
             assert os.sched_getscheduler(t.native_id) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO, t.name
             assert os.sched_getparam(t.native_id).sched_priority == cfg["service"]["rt_priority"] - 10
-        for proc in (svc.perception.proc, svc.perception.planner):
-            assert os.sched_getscheduler(proc.pid) == os.SCHED_OTHER
+        assert os.sched_getscheduler(svc.perception.proc.pid) == os.SCHED_OTHER
+        # The planner, once warmed up: at the lowest SCHED_FIFO priority, above the mock devices on its CPU.
+        end = time.monotonic() + 10
+        while time.monotonic() < end and os.sched_getscheduler(svc.perception.planner.pid) == os.SCHED_OTHER:
+            time.sleep(0.05)
+        assert os.sched_getscheduler(svc.perception.planner.pid) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
+        assert os.sched_getparam(svc.perception.planner.pid).sched_priority == 1
+        assert os.sched_getaffinity(svc.perception.planner.pid) == {cfg["service"]["planner_cpu"]}
         # The loop's watchdog too, which lives as long as a run: left SCHED_OTHER on any CPU, it could be
         # preempted holding the interpreter the loop needs.
         seen = {}

@@ -1,6 +1,7 @@
 """Gait planning in its own process: each step planned on request and published in shared memory.
 
-Planning a step takes about 6 ms alone (12-33 ms in the bench's service runs).
+Planning a step takes about 6 ms alone; in the bench's service runs 7-12 ms with
+the planner at SCHED_FIFO 1 (``service.realtime``), 9-28 ms at SCHED_OTHER.
 Done in the perception process it delayed the frames behind it, and with
 perception sharing the loop's CPU it ran at the share the loop leaves; here it
 runs where ``service.planner_cpu`` puts it.
@@ -15,7 +16,7 @@ import numpy as np
 
 from drivers.spawn import settle
 
-from .rtloop import freeze_heap
+from .rtloop import freeze_heap, make_realtime
 
 
 def _publish_plan(plan, step: int, count: int, results: mp.Queue, segments: list, times: dict | None = None) -> None:
@@ -106,6 +107,11 @@ def _planner(cfg: dict, requests, results: mp.Queue, stop) -> None:
     params = gait_params(cfg)
     _warm_up(params)
     freeze_heap()
+    if s["realtime"]:
+        # Step 1's plan is on the way from the confirming frame to the climb. At SCHED_OTHER it took the share
+        # of its CPU the mock devices left it (9-28 ms in the bench's service runs, 6 ms alone). Priority 1,
+        # the lowest, is above every SCHED_OTHER process and below each of the service's own threads.
+        make_realtime(1, s["planner_cpu"], who="planner")
     segments: list = []
     refused = False
     while not stop.is_set():
