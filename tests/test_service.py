@@ -292,6 +292,19 @@ def test_an_uneven_staircase_is_climbed_step_by_step(tmp_path):
     _check_bus_is_safe(summary, log, cfg)
 
 
+def test_frame_to_plan_ends_when_the_loop_holds_both_plan_and_confirmation():
+    from exo_service.service.run import frame_to_plan
+
+    confirmed = {"t_frame": 10.000, "t_done": 10.025}
+    plan = {"t_requested": 10.026, "t_started": 10.027, "t_done": 10.035}
+    # The plan first (its process's queue was quicker than perception's): counted to the confirmation.
+    total, parts = frame_to_plan(plan, 10.036, confirmed, 10.040)
+    assert total == pytest.approx(40.0) and sum(parts.values()) == pytest.approx(total)
+    assert parts["delivered"] == pytest.approx(5.0) and parts["planned"] == pytest.approx(8.0)
+    total, parts = frame_to_plan(plan, 10.037, confirmed, 10.030)
+    assert total == pytest.approx(37.0) and parts["delivered"] == pytest.approx(2.0)
+
+
 def test_perception_warm_up_runs_the_whole_pipeline():
     # It warms what a staircase exercises (planes, corners, the stairs model) only if it finds one.
     from exo_service.service.perception_worker import warm_up

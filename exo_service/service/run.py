@@ -72,7 +72,10 @@ class ExoService:
         self.can_errors = 0
         self.step_plans: dict = {}
         self.current = None
-        self._confirm_frame_t = self._confirm_done_t = None
+        # Step 1's plan and the confirmation, each with when the loop got it: they come from two processes,
+        # in either order, and the climb needs both.
+        self._plan1: tuple[dict, float] | None = None
+        self._confirmed: tuple[dict, float] | None = None
 
     # -- set-up -----------------------------------------------------------------------------------------
 
@@ -245,20 +248,8 @@ class ExoService:
                         self.step_plans[plan.step] = plan
                         self.planning_ms[str(plan.step)] = (res["t_done"] - res["t_started"]) * 1e3
                         self.planned_steps[str(plan.step)] = {"rise_mm": res["rise_mm"], "run_mm": res["run_mm"]}
-                        if plan.step == 1 and self._confirm_frame_t is not None:
-                            # Until the loop has the plan, it cannot climb: counted to here, not to its publishing.
-                            received = time.monotonic()
-                            self.frame_to_plan_ms = (received - self._confirm_frame_t) * 1e3
-                            self.frame_to_plan_parts_ms = {
-                                "measured": (self._confirm_done_t - self._confirm_frame_t) * 1e3,
-                                "requested": (res["t_requested"] - self._confirm_done_t) * 1e3,
-                                "queued": (res["t_started"] - res["t_requested"]) * 1e3,
-                                "planned": self.planning_ms["1"],
-                                "delivered": (received - res["t_done"]) * 1e3}
-                            log.info("first step planned %.1f ms after its frame (%s; %.1f s long)",
-                                     self.frame_to_plan_ms, ", ".join(
-                                         f"{k} {v:.1f}" for k, v in self.frame_to_plan_parts_ms.items()),
-                                     plan.duration)
+                        if plan.step == 1:
+                            self._plan1 = res, time.monotonic()
                         continue
                     if res["kind"] == "fault":
                         kind = "gait" if res["message"].startswith("gait") else "camera"
@@ -276,9 +267,11 @@ class ExoService:
                             "distance_to_first_step_mm", "confidence", "reason", "seq", "compute_ms")})
                     if res.get("confirmed") and self.sm.mode is Mode.STANDING:
                         self.stairs = res["confirmed"]
-                        self._confirm_frame_t, self._confirm_done_t = res["t_frame"], res["t_done"]
+                        self._confirmed = res, time.monotonic()
                         self.sm.go(Mode.CONFIRMED, f"{self.stairs['direction']} "
                                    f"{self.stairs['riser_height_mm']:.0f} x {self.stairs['tread_depth_mm']} mm")
+                if self.frame_to_plan_ms is None and self._plan1 and self._confirmed:
+                    self._note_frame_to_plan()
                 if self.sm.mode is Mode.CONFIRMED and 1 in self.step_plans:
                     commanded = self.telemetry is not None and self.telemetry.climb_requested.is_set()
                     if s["step_trigger"] == "auto" or commanded:
@@ -351,6 +344,12 @@ class ExoService:
             self.telemetry.push("status", self.status(loop))
         return self.summary(loop, time.monotonic() - t_start, notes)
 
+    def _note_frame_to_plan(self) -> None:
+        self.frame_to_plan_ms, self.frame_to_plan_parts_ms = frame_to_plan(*self._plan1, *self._confirmed)
+        log.info("first step planned %.1f ms after its frame (%s; %.1f s long)", self.frame_to_plan_ms,
+                 ", ".join(f"{k} {v:.1f}" for k, v in self.frame_to_plan_parts_ms.items()),
+                 self._plan1[0]["duration"])
+
     def status(self, loop: FixedRate) -> dict:
         st = loop.stats()
         return {"state": self.sm.mode.value, "loop_rate_hz": st.get("rate_hz"),
@@ -391,6 +390,21 @@ class ExoService:
             "can_frames_dropped": getattr(getattr(self.motors, "bus", None), "overruns", None),
             "realtime": notes, "transitions": [[round(t, 3), a, b] for t, a, b in self.sm.history],
         }
+
+
+def frame_to_plan(plan: dict, plan_at: float, confirmed: dict, confirmed_at: float) -> tuple[float, dict]:
+    """Milliseconds from the confirming frame to the loop holding both its confirmation and step 1's plan
+    (each got at ``*_at``, monotonic s), and their parts: measured, requested, queued, planned, delivered.
+
+    The two come from two processes, in either order; until the loop has both it cannot climb.
+    """
+    ready = max(plan_at, confirmed_at)
+    parts = {"measured": (confirmed["t_done"] - confirmed["t_frame"]) * 1e3,
+             "requested": (plan["t_requested"] - confirmed["t_done"]) * 1e3,
+             "queued": (plan["t_started"] - plan["t_requested"]) * 1e3,
+             "planned": (plan["t_done"] - plan["t_started"]) * 1e3,
+             "delivered": (ready - plan["t_done"]) * 1e3}
+    return (ready - confirmed["t_frame"]) * 1e3, parts
 
 
 def run_service(cfg: dict, duration_s: float | None = None, can_log: str | None = None) -> dict:
