@@ -208,6 +208,15 @@ def test_bad_config_fails_fast(tmp_path):
         load_config(tmp_path / "nope.toml")
 
 
+@pytest.mark.parametrize("name", ["mock.toml", "exoskeleton.toml"])
+def test_the_shipped_configs_validate(name):
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("the configs pin the loop and the helpers to CPUs 0 and 1")
+    cfg = load_config(REPO / "config" / name)
+    assert cfg["camera"]["mount_height_mm"] > 0  # the first step is checked against the floor
+    assert cfg["telemetry"]["listen"] == ["tcp/127.0.0.1:7447"] and not cfg["telemetry"]["commands"]
+
+
 def test_cli_rejects_a_bad_config(tmp_path, capsys):
     from exo_service.cli.service import main
 
