@@ -18,7 +18,7 @@ import numpy as np
 
 from exo_service.perception.l0 import L0Params
 from exo_service.perception.pipeline import PerceptionParams, measure_cloud, measure_depth
-from exo_service.perception.synthetic import Pose, Scene, StereoCamera, near_edge_scenes, render
+from exo_service.perception.synthetic import Pose, Scene, StereoCamera, near_edge_scenes, render, view_bottom_m
 
 Y_UP = np.array([0.0, 1.0, 0.0])
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
@@ -81,17 +81,14 @@ def full_frames(repeat: int) -> dict:
 def suite_scenes(count: int, seed: int = 2026) -> list[tuple[Scene, Pose, StereoCamera]]:
     """Seeded scenes: stairs over the ranges of the issue, both directions, and flat, ramp, curb."""
     rng = np.random.default_rng(seed)
-    cam0 = StereoCamera()
-    vfov_half = np.arctan((cam0.height / 2) / cam0.intrinsics().fy)
     out = []
     for i in range(count):
         sigma = float(rng.choice([0.05, 0.1, 0.2]))
         cam = StereoCamera(sigma_d_px=sigma)
         pose = Pose(height_m=rng.uniform(0.95, 1.3), pitch_deg=rng.uniform(20, 55), roll_deg=rng.uniform(-5, 5),
                     yaw_deg=rng.uniform(-15, 15))
-        # The first step starts where the bottom of the image meets the floor, so it is in view.
-        bottom = np.deg2rad(pose.pitch_deg) + vfov_half
-        nearest = pose.height_m / np.tan(min(bottom, np.deg2rad(85))) + 0.08
+        # The first step starts beyond where the bottom of the image meets the floor, so it is in view.
+        nearest = view_bottom_m(pose) + 0.08
         kind = ["stairs"] * 8 + ["flat", "ramp"]
         kind = kind[i % len(kind)] if i < count - 4 else "curb"
         scene = Scene(kind=kind, direction="ascending" if i % 2 == 0 else "descending",

@@ -113,7 +113,8 @@ def _worker(cfg: dict, pitch, want_step, requests, results: mp.Queue, stop) -> N
         # newest measurement. The planner process plans them; this one goes on measuring.
         if latest is not None and planned < min(max(want_step.value, 1), count):
             planned += 1
-            origin = latest if planned == 1 else origin
+            if planned == 1:
+                origin = latest
             requests.send({"step": planned, "count": count, "latest": latest, "origin": origin,
                            "t_requested": time.monotonic()})
         status, frame = cam.read()
