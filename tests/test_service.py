@@ -15,6 +15,7 @@ from exo_service.service.config import load_config
 from exo_service.service.run import ExoService
 
 REPO = Path(__file__).resolve().parents[1]
+STALL_PROOF_S = 0.25  # the loop watchdog's and motor timeout's limit in these tests (see _config)
 
 
 def _free_port() -> int:
@@ -38,6 +39,14 @@ def _config(tmp_path, replace=(), **overrides):
                         "max_joint_speed_rad_s = 6.0\nmax_joint_accel_rad_s2 = 200.0")
     text = text.replace("knee_limits_deg = [0, 120]\nmax_joint_speed_rad_s = 3.0",
                         "knee_limits_deg = [0, 120]\nmax_joint_speed_rad_s = 6.0")
+    # This VM's host stops all its vCPUs now and then, for up to ~60 ms (seen in CI: the loop's watchdog and
+    # every motor's timeout fired together). The demo's 50 ms limits would make any test here end in that
+    # hold; these tests are about the faults they inject, so the limits clear a host stall.
+    # test_a_stalled_loop_is_caught_by_the_watchdog checks the watchdog itself.
+    for old, new in (("motor_timeout_s = 0.05 ", f"motor_timeout_s = {STALL_PROOF_S} "),
+                     ("watchdog_s = 0.05\n", f"watchdog_s = {STALL_PROOF_S}\n")):
+        assert old in text, old
+        text = text.replace(old, new)
     for section, lines in overrides.items():
         text = text.replace(f"[{section}]\n", f"[{section}]\n{lines}\n", 1)
     path = tmp_path / "exo.toml"
@@ -158,7 +167,9 @@ def _when_climbing(svc, action, after_s=1.0):
     while time.monotonic() < end and svc.sm.mode.value != "climbing":
         time.sleep(0.02)
     time.sleep(after_s)
-    action(svc)
+    # A run already in hold (another fault) has no step to act on; the test's assertions say which fault.
+    if svc.sm.mode.value == "climbing":
+        action(svc)
 
 
 def test_camera_unplugged_mid_climb(tmp_path):
@@ -184,6 +195,23 @@ def test_a_non_finite_setpoint_is_held_and_reported(tmp_path):
     # A plan gone bad (here, overwritten in its shared memory): the safety layer holds, the service faults.
     _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, lambda s: s.current.q.__setitem__(
         slice(None), np.nan)), "non-finite setpoint")
+
+
+def test_a_stalled_loop_is_caught_by_the_watchdog(tmp_path):
+    # The loop blocks in a motor read for twice the watchdog's limit: the watchdog thread holds the posture.
+    def stall(svc):
+        read = svc.motors.read
+
+        def slow_read():
+            svc.motors.read = read
+            time.sleep(2 * STALL_PROOF_S)
+            return read()
+
+        svc.motors.read = slow_read
+
+    summary = _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, stall),
+                          f"control loop silent for over {STALL_PROOF_S * 1e3:.0f} ms")
+    assert summary["faults"][0]["kind"] == "watchdog", summary["faults"]
 
 
 def test_bad_config_fails_fast(tmp_path):
