@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from exo_service.perception.pipeline import measure_cloud, measure_depth
-from exo_service.perception.synthetic import Pose, Scene, render
+from exo_service.perception.synthetic import Pose, Scene, StereoCamera, render
 
 Y_UP = np.array([0.0, 1.0, 0.0])
 
@@ -66,6 +66,19 @@ def test_single_curb():
     model = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=np.deg2rad(40)).model
     assert model.detected and len(model.steps) == 1
     assert abs(model.rise_m - 0.12) < 0.004 and model.run_m is None
+
+
+def test_yawed_curb_whose_platform_runs_out_of_view():
+    # No riser plane: the axis comes from the treads' far edges, and the platform's is where the view ends.
+    # Taken as an edge, it turned the axis 37 degrees and put the curb 85 mm too far.
+    scene = Scene(kind="curb", rise_m=0.1075, first_step_m=0.691, width_m=1.0, walls=True, seed=45)
+    pose = Pose(height_m=1.276, pitch_deg=50.8, roll_deg=1.0, yaw_deg=-12.8)
+    frame = render(scene, pose, StereoCamera(sigma_d_px=0.1), seed=145)
+    model = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=np.deg2rad(pose.pitch_deg),
+                          camera_height_m=pose.height_m).model
+    assert model.detected and len(model.steps) == 1 and not model.risers
+    assert np.degrees(np.arctan2(abs(model.axis[1]), model.axis[0])) == pytest.approx(12.8, abs=2.0)
+    assert abs(model.distance_to_first_step_m - 0.691) < 0.02
 
 
 def test_legs_in_view_are_not_steps():

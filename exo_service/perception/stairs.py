@@ -117,12 +117,19 @@ def _stair_axis(treads: list[Plane], risers: list[Plane]) -> np.ndarray:
     if risers:
         v = -sum(len(r.points) * np.array([r.normal[0], r.normal[1], 0.0]) for r in risers)
         return v / np.linalg.norm(v)
-    directions = [d for d in (_far_edge_direction(t) for t in treads) if d is not None]
-    if directions:
-        e = sum(directions)
+    # Weighted by how straight each edge is: the farthest tread's far edge is often where the view ends,
+    # not an edge (a curb's platform: 0.22 m off a line, against 14 mm for the floor's edge before it,
+    # and the axis came out 37 degrees off, the distance 85 mm long).
+    fits = [f for f in (_far_edge_direction(t) for t in treads) if f is not None]
+    if fits:
+        e = sum(d * n / max(rms, EDGE_RMS_FLOOR_M) ** 2 for d, rms, n in fits)
         a = np.array([e[1], -e[0], 0.0]) / np.linalg.norm(e)
         return a if a[0] > 0 else -a
     return np.array([1.0, 0.0, 0.0])
+
+
+# Below this an edge's rms residual says nothing more about it: about the sampling's own scatter.
+EDGE_RMS_FLOOR_M = 0.005
 
 
 def _far_edge_points(points: np.ndarray, axis: np.ndarray, bin_m: float = 0.02) -> np.ndarray:
@@ -148,16 +155,18 @@ def _edge_profile(y, s, bin_m):
     return lo, hi
 
 
-def _far_edge_direction(tread: Plane) -> np.ndarray | None:
-    """Horizontal direction of a tread's far edge (x, y), fitted to its farthest points."""
+def _far_edge_direction(tread: Plane) -> tuple[np.ndarray, float, int] | None:
+    """Horizontal direction (x, y) of a tread's far edge, fitted to its farthest points; the fit's rms
+    residual (m) and the number of points fitted."""
     edge = _far_edge_points(tread.points, np.array([1.0, 0.0, 0.0]))
     if len(edge) < 5:
         return None
     y, s = edge[:, 0], edge[:, 1]
-    slope = np.polyfit(y, s, 1)[0]
+    line = np.polyfit(y, s, 1)
+    rms = float(np.sqrt(np.mean((s - np.polyval(line, y)) ** 2)))
     # Along-edge direction in (x, y): moving +1 in y moves `slope` in x.
-    d = np.array([slope, 1.0])
-    return d / np.linalg.norm(d)
+    d = np.array([line[0], 1.0])
+    return d / np.linalg.norm(d), rms, len(edge)
 
 
 @dataclass(frozen=True)
