@@ -220,8 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--frames", type=int, default=30, help="distinct frames (noise seeds) to cycle")
     ap.add_argument("--layout", choices=[*LAYOUTS, "both"], default="both")
-    ap.add_argument("--reference-s", type=float, default=10.0,
-                    help="seconds of the bare loop measured first as this run's reference (0: none)")
+    ap.add_argument("--reference-s", type=float, default=None,
+                    help="seconds of each bare loop measured first as this run's reference (default: --seconds, "
+                         "so that it meets as many of the host's pauses as a layout; 0: none)")
     ap.add_argument("--out", default="out/bench_service.json")
     ap.add_argument("--keep-workqueues", action="store_true",
                     help="leave unbound kernel work where it is (by default: on the CPUs perception leaves free)")
@@ -247,9 +248,10 @@ def main(argv: list[str] | None = None) -> int:
                            Pose(height_m=1.1, pitch_deg=52), seed=i)
             files.append(str(Path(tmp) / f"f{i:03d}.png"))
             save_depth_png(files[-1], frame.depth_m, frame.intrinsics)
-        if args.reference_s > 0:
-            ref = reference(files, args.reference_s)
-            ref["seconds"] = args.reference_s
+        reference_s = args.seconds if args.reference_s is None else args.reference_s
+        if reference_s > 0:
+            ref = reference(files, reference_s)
+            ref["seconds"] = reference_s
         for layout in (LAYOUTS if args.layout == "both" else [args.layout]):
             raw = tomllib.loads((REPO / "config" / "mock.toml").read_text())
             raw["camera"] = {"driver": "replay", "fps": 30, "loop": True, "files": files, "mount_height_mm": 1100}
