@@ -159,8 +159,11 @@ def run_layout(raw: dict, seconds: float, place_workqueues: bool = True) -> dict
     result = {k: s[k] for k in ("run_s", "loop_rate_hz", "jitter_p50_ms", "jitter_p99_ms", "jitter_p999_ms",
                                 "overruns", "missed_deadlines", "missed_fraction", "cycle_work_p50_ms",
                                 "cycle_work_p99_ms", "frame_to_plan_ms", "frame_to_plan_parts_ms", "planning_ms",
-                                "frames_measured", "state", "steps_climbed", "realtime", "faults")}
-    result["frames_offered"] = int(seconds * 30)
+                                "frames_measured", "frames_offered", "state", "steps_climbed", "realtime",
+                                "faults")}
+    # The camera streams once perception has warmed up, about 2 s into the run: offered is counted from the
+    # replay's own sequence numbers (a frame perception was busy for is skipped and still counted).
+    result["frames_in_run"] = int(seconds * 30)
     for name, values in (("latency", svc.perception_latency_ms), ("compute", svc.perception_compute_ms)):
         result[f"perception_{name}_ms_p50"] = _percentile(values, 50)
         result[f"perception_{name}_ms_p99"] = _percentile(values, 99)

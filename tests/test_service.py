@@ -124,6 +124,7 @@ def test_climb_completes_and_measures_the_scene(tmp_path):
     assert abs(summary["stairs"]["tread_depth_mm"] - 280) <= 5.0
     assert summary["loop_rate_hz"] == pytest.approx(500, rel=0.01)
     assert isinstance(summary["can_frames_dropped"], int)  # the exo_unix bus counts them
+    assert 0 < summary["frames_measured"] <= summary["frames_offered"]
     assert summary["frame_to_plan_ms"] == pytest.approx(sum(summary["frame_to_plan_parts_ms"].values()), abs=0.5)
     assert summary["planning_ms"]["1"] == pytest.approx(summary["frame_to_plan_parts_ms"]["planned"])
     assert set(summary["planning_ms"]) == {str(k + 1) for k in range(summary["steps_climbed"])}

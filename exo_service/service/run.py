@@ -65,6 +65,7 @@ class ExoService:
         self.perception_latency_ms: deque[float] = deque(maxlen=100_000)
         self.perception_compute_ms: deque[float] = deque(maxlen=100_000)
         self.frames_measured = 0
+        self.seq_range: tuple[int, int] | None = None  # the camera's sequence numbers, first and last measured
         self.last_frame_t = None
         self._last_cycle: float | None = None  # None until the loop's first cycle
         self._stop = threading.Event()
@@ -261,6 +262,7 @@ class ExoService:
                     self.perception_latency_ms.append((res["t_done"] - res["t_frame"]) * 1e3)
                     self.perception_compute_ms.append(res["compute_ms"])
                     self.frames_measured += 1
+                    self.seq_range = (res["seq"] if self.seq_range is None else self.seq_range[0], res["seq"])
                     if self.telemetry:
                         self.telemetry.push("stairs", {k: res.get(k) for k in (
                             "detected", "direction", "riser_height_mm", "tread_depth_mm", "steps",
@@ -385,6 +387,9 @@ class ExoService:
             "planning_ms": self.planning_ms, "planned_steps": self.planned_steps,
             "perception_latency_ms_p50": float(np.median(lat)) if lat else None,
             "frames_measured": self.frames_measured,
+            # By the camera's sequence numbers, from the first frame measured to the last: those it offered
+            # that perception skipped (busy when they came) are the difference.
+            "frames_offered": self.seq_range[1] - self.seq_range[0] + 1 if self.seq_range else 0,
             "faults": self.faults, "safety": {"clamps": self.safety.clamps, "rate_limits": self.safety.rate_limits},
             # Frames this node sent that a receiver's full queue dropped (the exo_unix bus counts them).
             "can_frames_dropped": getattr(getattr(self.motors, "bus", None), "overruns", None),
