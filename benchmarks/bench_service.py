@@ -11,7 +11,8 @@ this run's reference (the bare loop, the pipeline alone: see :func:`reference`):
 - ``shared``: perception on the loop's CPU at nice 0 under the SCHED_FIFO loop, so
   the loop preempts it at once and CPU 0 keeps only the mocks and the planner; the
   loop's CPU kept awake too (between frames perception leaves it idle, and a halted
-  vCPU wakes late: the bare loop's p99.9 falls from about 1.1 ms to 0.3 ms awake).
+  vCPU wakes late: awake, the bare loop's p99 fell from 0.11-1.97 ms to 0.006-0.12 ms in
+  nine runs, though it missed more deadlines; see the README's Timing).
 Both need SCHED_FIFO (root or CAP_SYS_NICE); the report says when it was refused.
 For each layout unbound kernel work (tty input, the IMU's bytes) goes to the CPUs
 perception leaves free, and back afterwards (root; see exo_service.service.workqueue).
