@@ -81,6 +81,16 @@ def test_yawed_curb_whose_platform_runs_out_of_view():
     assert abs(model.distance_to_first_step_m - 0.691) < 0.02
 
 
+@pytest.mark.parametrize("seed", [12, 14, 32])
+def test_first_rise_when_the_floor_is_a_strip(seed):
+    # The demo's view: 0.35 m from the first riser, 1.1 m up, 52 degrees down. The floor is a 73 mm strip
+    # whose plane the concave corner tilts by 4 degrees; these seeds had the first rise 5.2-5.8 mm short.
+    frame = render(Scene(rise_m=0.15, run_m=0.28, steps=2, first_step_m=0.35), Pose(height_m=1.1, pitch_deg=52),
+                   seed=seed)
+    model = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=np.deg2rad(52), camera_height_m=1.1).model
+    assert model.detected and abs(model.steps[0].rise_m - 0.15) < 0.002, [s.rise_m for s in model.steps]
+
+
 def test_legs_in_view_are_not_steps():
     frame = render(Scene(legs=True), Pose(pitch_deg=55, height_m=1.2), seed=4)
     model = measure_depth(frame.depth_m, frame.intrinsics, pitch_rad=np.deg2rad(55)).model

@@ -438,11 +438,22 @@ def _confidence(model: StairModel) -> float:
     return float(count * np.exp(-spread / 0.01) * np.exp(-rms / 0.01))
 
 
-def _parallel_family(planes: list[Plane], coords: list[np.ndarray], p: StairParams) -> list[Plane]:
-    """Planes refitted with a shared normal when they are all parallel within tolerance."""
-    if len(planes) >= 2 and all(_angle_deg(a.normal, planes[0].normal) <= p.parallel_tol_deg for a in planes):
+def _parallel_family(planes: list[Plane], coords: list[np.ndarray], p: StairParams,
+                     reference: np.ndarray | None = None) -> list[Plane]:
+    """Planes refitted with a shared normal when they are all within tolerance of ``reference``
+    (default: the first plane's normal)."""
+    if len(planes) < 2:
+        return planes
+    ref = planes[0].normal if reference is None else reference
+    if all(_angle_deg(a.normal, ref) <= p.parallel_tol_deg for a in planes):
         return fit_parallel(planes, coords, p.edge_trim)
     return planes
+
+
+def _mean_normal(planes: list[Plane]) -> np.ndarray:
+    """The planes' normals averaged, weighted by their points, all facing the first one's way."""
+    ref = sum(len(a.points) * (a.normal if a.normal @ planes[0].normal >= 0 else -a.normal) for a in planes)
+    return ref / np.linalg.norm(ref)
 
 
 def extract_stairs(planes: list[Plane], params: StairParams = StairParams(),
@@ -463,7 +474,13 @@ def extract_stairs(planes: list[Plane], params: StairParams = StairParams(),
     treads = [t for t in treads if extents[id(t)].width >= params.min_width_m]
     risers = [r for r in risers if extents[id(r)].width >= params.min_width_m]
     # A refit keeps the points, so the extents carry over to the refitted planes.
-    fitted_t = _parallel_family(treads, [t.points @ axis for t in treads], params)
+    # Treads against their mean normal: the first of them is the lowest, often the floor seen as a strip
+    # (73 mm before a riser 0.35 m ahead), which came out tilted 4.1 degrees, the camera's smoothing of
+    # the concave corner lifting its far samples. Against it the family was never refitted and the first
+    # rise came out up to 5.8 mm short (3 frames in 40); against the mean (3.3 degrees) within 1.3 mm.
+    # Measured against their mean the risers made runs worse (suite max |w err| 7.3 -> 11.5 mm).
+    fitted_t = _parallel_family(treads, [t.points @ axis for t in treads], params,
+                                _mean_normal(treads) if treads else None)
     fitted_r = _parallel_family(risers, [r.points[:, 2] for r in risers], params)
     ext = {id(new): extents[id(old)] for old, new in zip(treads + risers, fitted_t + fitted_r)}
     treads, risers = fitted_t, fitted_r
