@@ -15,7 +15,7 @@ from exo_service.service.config import load_config
 from exo_service.service.run import ExoService
 
 REPO = Path(__file__).resolve().parents[1]
-STALL_PROOF_S = 0.25  # the loop watchdog's and motor timeout's limit in these tests (see _config)
+STALL_PROOF_S = 0.5  # the loop watchdog's, the motor's and the IMU's timeouts in these tests (see _config)
 
 
 def _free_port() -> int:
@@ -39,12 +39,14 @@ def _config(tmp_path, replace=(), **overrides):
                         "max_joint_speed_rad_s = 6.0\nmax_joint_accel_rad_s2 = 200.0")
     text = text.replace("knee_limits_deg = [0, 120]\nmax_joint_speed_rad_s = 3.0",
                         "knee_limits_deg = [0, 120]\nmax_joint_speed_rad_s = 6.0")
-    # This VM's host stops all its vCPUs now and then, for up to ~60 ms (seen in CI: the loop's watchdog and
-    # every motor's timeout fired together). The demo's 50 ms limits would make any test here end in that
-    # hold; these tests are about the faults they inject, so the limits clear a host stall.
+    # This VM's host stops its vCPUs now and then: for ~60 ms in CI (the loop's watchdog and every motor's
+    # timeout fired together), and here, on a day it stole up to 1.8 s a minute, the IMU went 252 ms without
+    # a sample. The demo's limits (50, 50 and 250 ms) would make any test here end in such a hold; these
+    # tests are about the faults they inject, so the limits clear a host stall.
     # test_a_stalled_loop_is_caught_by_the_watchdog checks the watchdog itself.
     for old, new in (("motor_timeout_s = 0.05 ", f"motor_timeout_s = {STALL_PROOF_S} "),
-                     ("watchdog_s = 0.05\n", f"watchdog_s = {STALL_PROOF_S}\n")):
+                     ("watchdog_s = 0.05\n", f"watchdog_s = {STALL_PROOF_S}\n"),
+                     ("imu_timeout_s = 0.25 ", f"imu_timeout_s = {STALL_PROOF_S} ")):
         assert old in text, old
         text = text.replace(old, new)
     for section, lines in overrides.items():
