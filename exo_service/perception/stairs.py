@@ -164,7 +164,7 @@ def _far_edge_direction(tread: Plane) -> tuple[np.ndarray, float, int] | None:
     y, s = edge[:, 0], edge[:, 1]
     line = np.polyfit(y, s, 1)
     rms = float(np.sqrt(np.mean((s - np.polyval(line, y)) ** 2)))
-    # Along-edge direction in (x, y): moving +1 in y moves `slope` in x.
+    # Along-edge direction in (x, y): moving +1 in y moves the line's slope in x.
     d = np.array([line[0], 1.0])
     return d / np.linalg.norm(d), rms, len(edge)
 
@@ -439,12 +439,12 @@ def _confidence(model: StairModel) -> float:
 
 
 def _parallel_family(planes: list[Plane], coords: list[np.ndarray], p: StairParams,
-                     reference: np.ndarray | None = None) -> list[Plane]:
-    """Planes refitted with a shared normal when they are all within tolerance of ``reference``
-    (default: the first plane's normal)."""
+                     against_mean: bool = False) -> list[Plane]:
+    """Planes refitted with a shared normal when they are all within tolerance of the first plane's
+    normal, or with ``against_mean`` of their mean normal (see :func:`_mean_normal`)."""
     if len(planes) < 2:
         return planes
-    ref = planes[0].normal if reference is None else reference
+    ref = _mean_normal(planes) if against_mean else planes[0].normal
     if all(_angle_deg(a.normal, ref) <= p.parallel_tol_deg for a in planes):
         return fit_parallel(planes, coords, p.edge_trim)
     return planes
@@ -479,8 +479,7 @@ def extract_stairs(planes: list[Plane], params: StairParams = StairParams(),
     # the concave corner lifting its far samples. Against it the family was never refitted and the first
     # rise came out up to 5.8 mm short (3 frames in 40); against the mean (3.3 degrees) within 1.3 mm.
     # Measured against their mean the risers made runs worse (suite max |w err| 7.3 -> 11.5 mm).
-    fitted_t = _parallel_family(treads, [t.points @ axis for t in treads], params,
-                                _mean_normal(treads) if treads else None)
+    fitted_t = _parallel_family(treads, [t.points @ axis for t in treads], params, against_mean=True)
     fitted_r = _parallel_family(risers, [r.points[:, 2] for r in risers], params)
     ext = {id(new): extents[id(old)] for old, new in zip(treads + risers, fitted_t + fitted_r)}
     treads, risers = fitted_t, fitted_r
