@@ -28,9 +28,6 @@ def _config(tmp_path, replace=(), **overrides):
     """config/mock.toml with a short, quick climb, a free zenoh port, the given overrides (lines added to a
     section) and replacements ((old, new) pairs of text)."""
     text = (REPO / "config" / "mock.toml").read_text()
-    for old, new in replace:
-        assert old in text, old
-        text = text.replace(old, new)
     port = _free_port()
     text = text.replace('listen = ["tcp/127.0.0.1:7447"]', f'listen = ["tcp/127.0.0.1:{port}"]')
     text = text.replace('channel = "/tmp/exo-stairs-mock-can"', f'channel = "{tmp_path / "can"}"')
@@ -44,9 +41,10 @@ def _config(tmp_path, replace=(), **overrides):
     # a sample. The demo's limits (50, 50 and 250 ms) would make any test here end in such a hold; these
     # tests are about the faults they inject, so the limits clear a host stall.
     # test_a_stalled_loop_is_caught_by_the_watchdog checks the watchdog itself.
-    for old, new in (("motor_timeout_s = 0.05 ", f"motor_timeout_s = {STALL_PROOF_S} "),
-                     ("watchdog_s = 0.05\n", f"watchdog_s = {STALL_PROOF_S}\n"),
-                     ("imu_timeout_s = 0.25 ", f"imu_timeout_s = {STALL_PROOF_S} ")):
+    stall_proof = [("motor_timeout_s = 0.05 ", f"motor_timeout_s = {STALL_PROOF_S} "),
+                   ("watchdog_s = 0.05\n", f"watchdog_s = {STALL_PROOF_S}\n"),
+                   ("imu_timeout_s = 0.25 ", f"imu_timeout_s = {STALL_PROOF_S} ")]
+    for old, new in [*replace, *stall_proof]:
         assert old in text, old
         text = text.replace(old, new)
     for section, lines in overrides.items():
