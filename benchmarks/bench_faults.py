@@ -19,6 +19,7 @@ import json
 import os
 import resource
 import signal
+import subprocess
 import sys
 import tempfile
 import threading
@@ -59,6 +60,35 @@ def _peer_vanishes(svc, port):
     session.close()
 
 
+class SmallDisk:
+    """A tmpfs of its own for the CAN log (needs root, as mount does), filled to the last byte on
+    :meth:`fill`: the log's next write fails with ENOSPC, as on a full disk."""
+
+    def __init__(self, where: Path, size_mb: int = 64):
+        self.path = where / "canfs"
+        self.path.mkdir()
+        done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_mb}m", "tmpfs", str(self.path)],
+                              capture_output=True, text=True)
+        if done.returncode:
+            raise RuntimeError(f"cannot mount a tmpfs for the CAN log: {done.stderr.strip()}")
+
+    def fill(self) -> None:
+        with open(self.path / "filler", "wb", buffering=0) as f:
+            try:
+                while True:
+                    f.write(b"\0" * (1 << 20))
+            except OSError:
+                pass
+            try:
+                while True:
+                    f.write(b"\0" * 512)
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        subprocess.run(["umount", "-l", str(self.path)], capture_output=True)
+
+
 def _kill(which, sig):
     def act(svc):
         proc = {"perception": svc.perception.proc, "planner": svc.perception.planner, "mocks": svc.rig.process}[which]
@@ -79,6 +109,7 @@ FAULTS = {
     "a motor's replies late (30 ms)": ({}, lambda svc: svc.rig.call("motors", "delay", 2, 0.03), ("motor",)),
     "a motor error code": ({}, lambda svc: svc.rig.call("motors", "fail", 3, 1), ("motor",)),
     "CAN error frames": ({}, lambda svc: [svc.rig.call("motors", "bus_error") for _ in range(10)], ("can",)),
+    "CAN bus-off (1 s)": ({}, lambda svc: svc.rig.call("motors", "bus_off", 1.0), ("can",)),
     "loop stalled 100 ms": ({}, _stall_loop, ("watchdog",)),
     "perception SIGKILL": ({}, _kill("perception", signal.SIGKILL), ("worker",)),
     "perception SIGSEGV": ({}, _kill("perception", signal.SIGSEGV), ("worker",)),
@@ -86,7 +117,7 @@ FAULTS = {
     "mock devices' process SIGKILL": ({}, _kill("mocks", signal.SIGKILL), ("mocks", "motor", "imu")),
     "zenoh peer vanishing": ({}, "peer", ()),
     "telemetry publishing blocked": ({}, _block_telemetry, ()),
-    "CAN log's disk full": ({}, "disk-full", ()),
+    "CAN log's disk full": ({}, "disk-full", ("can-log",)),
 }
 
 
@@ -126,9 +157,16 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
     cfg["safety"]["camera_timeout_s"] = 0.5
     if moment == "confirmed":
         cfg["service"]["step_trigger"] = "command"
-    can_log = tmp / "can.log"
-    log_path = "/dev/full" if action == "disk-full" else str(can_log)
-    svc = ExoService(cfg, can_log=log_path)
+    disk = None
+    if action == "disk-full":
+        try:
+            disk = SmallDisk(tmp)
+        except RuntimeError as exc:
+            return {"fault": fault, "moment": moment, "outcome": f"not run: {exc}"}
+        can_log = disk.path / "can.log"
+    else:
+        can_log = tmp / "can.log"
+    svc = ExoService(cfg, can_log=str(can_log))
     seen: list = []
     info: dict = {}
 
@@ -148,6 +186,8 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
                 action(svc)
             elif action == "peer":
                 _peer_vanishes(svc, port)
+            elif action == "disk-full":
+                disk.fill()
         except Exception as exc:  # noqa: BLE001 - reported in the table
             info["error"] = repr(exc)
         if moment == "confirmed":
@@ -166,6 +206,9 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
         svc.stop()
         if session is not None:
             session.close()
+        if disk is not None:  # the log as far as the disk took it, read before the disk goes
+            row_bus = _bus_violations(can_log, cfg)
+            disk.close()
     faults = summary["faults"]
     held = [f for f in faults if f["held"]]
     outcome = summary["state"]
@@ -177,11 +220,17 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
            # Faults timed by the camera's or the IMU's own clock (config) have no injection instant here.
            "to_hold_ms": (held[0]["t_mono"] - info["t"]) * 1e3 if held and "t" in info and action is not None
            else None,
+           # When the supervisor saw a worker's death (its sentinel), from the injection.
+           "to_seen_ms": (summary["worker_deaths"][0]["t_mono"] - info["t"]) * 1e3
+           if summary.get("worker_deaths") and "t" in info else None,
+           # The first fault of a kind that names it, held or not (the CAN log's is not held).
+           "to_fault_ms": next(((f["t_mono"] - info["t"]) * 1e3 for f in faults if f["kind"] in kinds),
+                               None) if "t" in info and action is not None else None,
            "injected_in": info.get("mode"), "missed_moment": info.get("missed_moment"), "error": info.get("error"),
            "restarts": summary["worker_restarts"], "true_cause": (not kinds) or any(k in kinds for k in
                                                                                   [f["kind"] for f in faults])}
-    if action != "disk-full":
-        row.update(_bus_violations(can_log, cfg))
+    # With the disk full, the commands up to the moment it filled (the log has no more).
+    row.update(row_bus if disk is not None else _bus_violations(can_log, cfg))
     return row
 
 
@@ -195,7 +244,7 @@ def matrix(args) -> list[dict]:
                     row = run_case(fault, moment, Path(d))
                 row["rep"] = rep
                 rows.append(row)
-                print(json.dumps({k: row.get(k) for k in ("fault", "moment", "outcome", "to_hold_ms",
+                print(json.dumps({k: row.get(k) for k in ("fault", "moment", "outcome", "to_hold_ms", "to_seen_ms", "to_fault_ms",
                                                           "fault_published", "outside_limits", "over_speed")}),
                       flush=True)
     return rows

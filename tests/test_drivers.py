@@ -5,6 +5,7 @@ import subprocess
 import sys
 import time
 
+import can
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -17,9 +18,11 @@ from drivers.imu.mock import MockImuWriter
 from drivers.imu.serial_imu import WitMotionImu
 from drivers.imu.witmotion import ACCEL, ANGLE, GYRO, StreamParser, decode, encode
 from drivers.lifecycle import DriverError, LifecycleError, State
+from drivers.motors import canerr
 from drivers.motors.can_motors import CanMotors, JointMotor
 from drivers.motors.mit import Ranges, decode_command, decode_reply, encode_command, encode_reply, float_to_uint
 from drivers.motors.mock import MockMotor, MockMotorBus
+from drivers.motors.unixcan import pack_frame, unpack_frame
 from drivers.walk import ScriptedWalk
 from exo_service.perception.pipeline import measure_depth
 from exo_service.perception.synthetic import Scene
@@ -225,8 +228,54 @@ def test_error_code_is_reported(motors):
 def test_bus_error_frame_is_counted(motors):
     m, sim, _ = motors
     sim.bus_error()
-    assert _wait(lambda: "CAN error frame" in m.read()[0].message)
-    assert m.health.errors["error_frame"] >= 1
+    assert _wait(lambda: "CAN error frame: 1 (protocol violation; bus error)" in m.read()[0].message)
+    assert m.health.errors["error_frame"] >= 1 and m.error_frames == 1 and not m.bus_off
+
+
+def test_error_frames_say_what_the_controller_reported():
+    # Class bits and controller state as linux/can/error.h lays them out (CAN_ERR_CRTL = 0x4,
+    # CAN_ERR_CRTL_TX_PASSIVE = 0x20 in data[1], CAN_ERR_BUSOFF = 0x40, CAN_ERR_ACK = 0x20).
+    frame = lambda cid, d1=0: can.Message(arbitration_id=cid, is_error_frame=True, is_extended_id=False,  # noqa: E731
+                                          data=bytes([0, d1, 0, 0, 0, 0, 0, 0]))
+    assert canerr.describe(frame(0x40)) == "bus-off" and canerr.is_bus_off(frame(0x40))
+    assert canerr.describe(frame(0x04, 0x20)) == "controller: transmit error-passive"
+    assert canerr.describe(frame(0x20)) == "no acknowledgement" and not canerr.is_bus_off(frame(0x20))
+    assert canerr.describe(frame(0x0)) == "unclassified"
+    assert canerr.describe(can.Message(arbitration_id=0x04, is_error_frame=True, data=b"")) == "controller: problem"
+    # Through the SocketCAN frame layout the mocks speak: the class bits survive as the id.
+    assert canerr.is_bus_off(unpack_frame(pack_frame(canerr.error_frame(canerr.BUSOFF)), "x"))
+
+
+def test_bus_off_is_reported_until_the_controller_is_back(motors):
+    m, sim, _ = motors
+    sim.bus_off(0.3)
+    assert _wait(lambda: (m.write(_command(0.0)), "CAN bus-off" in m.read()[0].message)[1])
+    assert m.bus_off
+    # Restarted (its error frame, then replies again): no longer off.
+    assert _wait(lambda: (m.write(_command(0.0)), m.read()[0].ok)[1], timeout=3.0)
+    assert not m.bus_off
+
+
+def test_a_failed_write_ends_the_can_log_and_says_why(tmp_path):
+    # /dev/full answers every write with ENOSPC, as a full disk does.
+    channel = "test-log-full"
+    sim = MockMotorBus([MockMotor(j.motor_id, position=j.to_motor(0.0)) for j in JOINTS], channel=channel).start()
+    m = CanMotors(JOINTS, interface="virtual", channel=channel, log_path=str(tmp_path / "can.log"))
+    try:
+        m.configure()
+        m.activate()
+        full = open("/dev/full", "w")  # noqa: SIM115 - closed by the logger's stop
+        m._logger._writer.file = full
+        for _ in range(400):  # past the file's buffer: the write reaches the device
+            m.write(_command(0.0))
+            m.read()
+        assert _wait(lambda: m.log_error is not None)
+        assert "No space left on device" in m.log_error and str(tmp_path / "can.log") in m.log_error
+        assert m.log_summary()["frames_dropped"] > 0
+        assert m.write(_command(0.0)).ok  # the motors are still commanded
+    finally:
+        m.close()
+        sim.stop()
 
 
 def test_can_log_has_both_directions(motors):

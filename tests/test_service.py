@@ -279,6 +279,30 @@ def test_motor_error_code(tmp_path):
                 "error code 1")
 
 
+def test_can_bus_off_mid_climb_holds_at_once(tmp_path):
+    # Our controller off the bus: no command reaches a motor. A hold, published, without waiting for the
+    # motors' silence to time out (the error frame is the first sign).
+    summary = _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, lambda s: s.rig.call("motors", "bus_off",
+                                                                                               2.0)), "bus-off")
+    fault = next(f for f in summary["faults"] if "bus-off" in f["message"])
+    assert fault["kind"] == "can" and fault["held"] and fault["mode"] == "climbing", summary["faults"]
+    assert summary["can_errors"] >= 1
+
+
+def test_a_full_disk_for_the_can_log_is_a_fault_but_not_a_hold(tmp_path):
+    # The log written to a device that is always full (writes fail with ENOSPC, as on a full disk): the
+    # climb goes on, the fault says where and why, nothing is held for it.
+    cfg, port = _config(tmp_path)
+    (tmp_path / "can.log").symlink_to("/dev/full")
+    summary, _, seen = _run(cfg, tmp_path, None, None, port)
+    assert summary["state"] == "finished" and summary["steps_climbed"] == summary["scene"]["steps"], summary
+    (fault,) = summary["faults"]
+    assert fault["kind"] == "can-log" and not fault["held"], fault
+    assert "No space left on device" in fault["message"] and "can.log" in fault["message"]
+    assert summary["can_log"]["error"] == fault["message"] and summary["can_log"]["frames_dropped"] > 0
+    assert seen and any("No space left" in " ".join(s["faults"]) for s in seen)
+
+
 def test_a_non_finite_setpoint_is_held_and_reported(tmp_path):
     # A plan gone bad (here, overwritten in its shared memory): the safety layer holds, the service faults.
     _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, lambda s: s.current.q.__setitem__(

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import can
 
 from ..lifecycle import Component, DriverError, State, Status
+from . import canerr
 from .mit import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, REPLY_LENGTHS, SET_ZERO, Ranges, decode_reply, encode_command
 
 # Commands a joint may have outstanding; beyond this the oldest is dropped (it is counted missing anyway).
@@ -68,12 +69,18 @@ class JointState:
 
 
 class _LogThread:
-    """A can.Logger fed through a bounded queue on a thread of its own: the caller never waits on the disk."""
+    """A can.Logger fed through a bounded queue on a thread of its own: the caller never waits on the disk.
+
+    A write that fails (a full disk) ends the log: ``error`` says why, frames after it are counted in
+    ``dropped``; the file keeps what was written before.
+    """
 
     def __init__(self, path: str):
+        self.path = path
         self._writer = can.Logger(path)
         self._queue: queue.Queue = queue.Queue(maxsize=LOG_QUEUE)
         self.dropped = 0
+        self.error: str | None = None
         self._thread = threading.Thread(target=self._run, name="can-log", daemon=True)
         self._thread.start()
 
@@ -88,7 +95,14 @@ class _LogThread:
             msg = self._queue.get()
             if msg is None:
                 break
-            self._writer(msg)
+            if self.error is not None:
+                self.dropped += 1
+                continue
+            try:
+                self._writer(msg)
+            except (OSError, ValueError) as exc:  # ValueError: a write to a file closed after a failed flush
+                self.error = f"CAN log {self.path}: {exc}"
+                self.dropped += 1
 
     def stop(self) -> None:
         # The sentinel waits for room: everything queued before it is written (a disk stalled for good: 5 s).
@@ -98,7 +112,10 @@ class _LogThread:
             pass
         self._thread.join(timeout=5.0)
         if not self._thread.is_alive():
-            self._writer.stop()
+            try:
+                self._writer.stop()
+            except (OSError, ValueError):
+                pass  # the disk that failed a write fails the last flush too: error says so already
 
 
 class CanMotors(Component):
@@ -131,6 +148,8 @@ class CanMotors(Component):
         if reply_id in self.by_id:
             raise DriverError(f"motors: reply id {reply_id} is also a motor's id")
         self.reply_id = reply_id
+        self.error_frames = 0  # error frames received, all told
+        self.bus_off = False  # our controller reported bus-off and has not been heard to restart since
         self.reply_timeout_s = reply_timeout_s
         self.log_path = log_path
         self.states = {j.name: JointState() for j in joints}
@@ -222,7 +241,7 @@ class CanMotors(Component):
     def read(self) -> tuple[Status, dict[str, JointState]]:
         """Drain the replies; the status names missing replies, error codes and bad frames."""
         self.require(State.ACTIVE, State.INACTIVE)
-        problems = []
+        problems, errors = [], []
         while True:
             try:
                 msg = self.bus.recv(timeout=0.0)
@@ -236,8 +255,14 @@ class CanMotors(Component):
                 msg.is_rx = True
                 self._logger(msg)
             if msg.is_error_frame:
-                self.health.count("error_frame", "motors: CAN error frame")
-                problems.append("CAN error frame")
+                self.error_frames += 1
+                what = canerr.describe(msg)
+                self.health.count("error_frame", f"motors: CAN error frame: {what}")
+                if canerr.is_bus_off(msg):
+                    self.bus_off = True
+                elif msg.arbitration_id & canerr.RESTARTED:
+                    self.bus_off = False
+                errors.append(what)
                 continue
             if not self._is_reply(msg):
                 if msg.arbitration_id == self.reply_id and not msg.is_extended_id:
@@ -254,7 +279,13 @@ class CanMotors(Component):
             self.states[j.name] = JointState(j.to_joint(reply.position), j.to_joint_velocity(reply.velocity),
                                              j.to_joint_torque(reply.torque), reply.temperature_c,
                                              reply.error_code, time.monotonic())
+            self.bus_off = False  # a reply came over the bus: the controller is on it again
             self.health.ok()
+        if errors:
+            kinds = list(dict.fromkeys(errors))
+            problems.append(f"CAN error frame{'s' if len(errors) > 1 else ''}: {len(errors)} ({'; '.join(kinds)})")
+        if self.bus_off:
+            problems.append("CAN bus-off: no command reaches the motors")
         now = time.monotonic()
         for name, st in self.states.items():
             if st.error_code:
@@ -272,6 +303,17 @@ class CanMotors(Component):
                 problems.append(f"{name}: no reply to {missed} command(s) (oldest {(now - oldest) * 1e3:.1f} ms), "
                                 f"{self._streak[name]} of {self.recover_replies} answered in a row since")
         return (Status(False, "; ".join(problems)) if problems else Status.good()), self.states
+
+    @property
+    def log_error(self) -> str | None:
+        """Why the CAN log stopped (a failed write), or None while it is written."""
+        return self._logger.error if self._logger is not None else None
+
+    def log_summary(self) -> dict | None:
+        """The CAN log's path, why it stopped (None while it is written) and the frames it lost; None
+        without a log."""
+        lg = self._logger
+        return None if lg is None else {"path": lg.path, "error": lg.error, "frames_dropped": lg.dropped}
 
     def _on_close(self) -> None:
         if self.bus is not None:

@@ -7,6 +7,7 @@ import time
 
 import can
 
+from . import canerr
 from .mit import SPECIAL, Ranges, decode_command, encode_reply
 
 
@@ -55,8 +56,9 @@ class MockMotorBus:
 
     Knobs per motor (by id): ``silence(id)`` (no replies), ``delay(id, s)`` (late
     replies), ``answer_every(id, n)`` (only every n-th frame answered), ``fail(id,
-    code)`` (an error code in every reply), and ``bus_error()`` (an error frame on
-    the bus). Replies go out on ``reply_id``, ``reply_len`` bytes long (8 as CubeMars
+    code)`` (an error code in every reply), ``bus_error()`` (an error frame on
+    the bus, a bus error by default) and ``bus_off(s)`` (the service's controller
+    reports bus-off and nothing passes for ``s`` seconds; then it reports its restart). Replies go out on ``reply_id``, ``reply_len`` bytes long (8 as CubeMars
     firmware, 6 as the mini-cheetah's).
     """
 
@@ -69,6 +71,7 @@ class MockMotorBus:
         self._thread: threading.Thread | None = None
         self._pending: list[tuple[float, can.Message]] = []
         self.commands_seen = 0
+        self._off_until: float | None = None  # bus-off until then: commands lost, nothing answered
 
     def silence(self, motor_id: int, silent: bool = True) -> None:
         self.motors[motor_id].replying = not silent
@@ -82,8 +85,12 @@ class MockMotorBus:
     def fail(self, motor_id: int, code: int) -> None:
         self.motors[motor_id].error_code = code
 
-    def bus_error(self) -> None:
-        self.bus.send(can.Message(arbitration_id=0, is_error_frame=True, data=b"", is_extended_id=False))
+    def bus_error(self, classes: int = canerr.BUSERROR | canerr.PROT) -> None:
+        self.bus.send(canerr.error_frame(classes))
+
+    def bus_off(self, seconds: float) -> None:
+        self.bus.send(canerr.error_frame(canerr.BUSOFF))
+        self._off_until = time.monotonic() + seconds
 
     def _run(self) -> None:
         last = time.monotonic()
@@ -93,9 +100,13 @@ class MockMotorBus:
             for m in self.motors.values():
                 m.step(min(now - last, 0.01))
             last = now
+            off = self._off_until is not None
+            if off and now >= self._off_until:
+                self._off_until, off = None, False
+                self.bus.send(canerr.error_frame(canerr.RESTARTED))
             # Everything queued is answered now: a command cycle is several frames at once.
             while msg is not None:
-                if not msg.is_error_frame and msg.arbitration_id in self.motors:
+                if not off and not msg.is_error_frame and msg.arbitration_id in self.motors:
                     m = self.motors[msg.arbitration_id]
                     m.handle(bytes(msg.data))
                     self.commands_seen += 1

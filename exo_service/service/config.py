@@ -61,7 +61,8 @@ SERVICE_KEYS: dict[str, dict[str, Key]] = {
         "camera_timeout_s": Key((int, float), 0.5, "no frame this long while climbing: hold"),
         "imu_timeout_s": Key((int, float), 0.1, "IMU silent this long: hold"),
         "motor_timeout_s": Key((int, float), 0.02, "a motor silent this long: hold"),
-        "max_can_errors": Key(int, 5, "this many bus errors: safe stop"),
+        "max_can_errors": Key(int, 5, "this many CAN errors (error frames, failed sends or receives) "
+                                      "within a second: hold; a bus-off holds at once"),
         "watchdog_s": Key((int, float), 0.05, "the loop silent this long: the watchdog holds the posture"),
         "max_joint_accel_rad_s2": Key((int, float), 10.0, "the move to standing on resume: acceleration limit"),
         "max_joint_jerk_rad_s3": Key((int, float), 100.0, "the move to standing on resume: jerk limit"),

@@ -34,6 +34,8 @@ log = logging.getLogger("exo.service")
 HOLD_BEFORE_EXIT_S = 3.0
 # With commands on (telemetry.commands), this long: an operator may send "resume" once the fault has cleared.
 HOLD_AWAITING_RESUME_S = 60.0
+# CAN errors are counted over this long against safety.max_can_errors.
+CAN_ERROR_WINDOW_S = 1.0
 
 
 @dataclass
@@ -77,7 +79,9 @@ class ExoService:
         self._last_cycle: float | None = None  # None until the loop's first cycle
         self._stop = threading.Event()
         self.setpoint = np.zeros(4)
-        self.can_errors = 0
+        self.can_errors = 0  # all told, in the summary
+        self._can_error_times: deque[float] = deque(maxlen=1000)
+        self._error_frames_seen = 0
         self.step_plans: dict = {}
         self.current = None
         # Step 1's plan and the confirmation, each with when the loop got it: they come from two processes,
@@ -323,20 +327,41 @@ class ExoService:
             self._imu_bad_at = now
             self._fault("imu", st_imu.message)
         st_mot, self._motor_states = self.motors.read()
-        if st_mot.ok:
+        msg = st_mot.message
+        # Error frames alone say nothing of the motors' replies: their silence is timed on its own.
+        if st_mot.ok or not ("no reply" in msg or "receive failed" in msg):
             self._motor_ok_since = now
-        else:
-            if "error code" in st_mot.message:
+        if not st_mot.ok:
+            if "error code" in msg:
                 self._motor_bad_at = now
-                self._fault("motor", st_mot.message)
-            elif "CAN error" in st_mot.message or "receive failed" in st_mot.message:
-                self.can_errors += 1
-                if self.can_errors >= safety_cfg["max_can_errors"]:
-                    self._motor_bad_at = now
-                    self._fault("can", f"{self.can_errors} CAN errors: {st_mot.message}")
-            elif now - self._motor_ok_since > safety_cfg["motor_timeout_s"]:
+                self._fault("motor", msg)
+            if self.motors.bus_off:
+                # No command reaches a motor: each holds its last one. Nothing to wait for.
                 self._motor_bad_at = now
-                self._fault("motor", st_mot.message)
+                self._fault("can", f"motors: {msg}")
+            new = self.motors.error_frames - self._error_frames_seen + ("receive failed" in msg)
+            self._error_frames_seen = self.motors.error_frames
+            self._can_error(now, new, msg)
+            if now - self._motor_ok_since > safety_cfg["motor_timeout_s"]:
+                self._motor_bad_at = now
+                self._fault("motor", msg)
+        if self.motors.log_error is not None:
+            # The log is the run's record, not its safety: a fault to see, the wearer is not held for it.
+            self._fault("can-log", self.motors.log_error, hold=False)
+
+    def _can_error(self, now: float, count: int, message: str) -> None:
+        """``count`` CAN errors (error frames, failed sends or receives) now: ``safety.max_can_errors`` of
+        them within CAN_ERROR_WINDOW_S is a fault (a lone error is retransmitted by the controller)."""
+        if count <= 0:
+            return
+        self.can_errors += count
+        window = self._can_error_times
+        window.extend([now] * min(count, window.maxlen))
+        while window and now - window[0] > CAN_ERROR_WINDOW_S:
+            window.popleft()
+        if len(window) >= self.cfg["safety"]["max_can_errors"]:
+            self._motor_bad_at = now
+            self._fault("can", f"{len(window)} CAN errors within {CAN_ERROR_WINDOW_S:g} s: {message}")
 
     def _supervise(self, now: float) -> None:
         """Worker deaths: a fault with its cause; climbing, a hold at once; else a restart, if any is left."""
@@ -451,9 +476,7 @@ class ExoService:
         st_w = self.motors.write({n: (float(safe_q[k]), float(safe_v[k]), self.kp, self.kd, 0.0)
                                   for k, n in enumerate(JOINTS)})
         if not st_w.ok:
-            self.can_errors += 1
-            if self.can_errors >= self.cfg["safety"]["max_can_errors"]:
-                self._fault("can", st_w.message)
+            self._can_error(time.monotonic(), 1, st_w.message)
 
     def _publish(self, loop: FixedRate) -> None:
         """Telemetry every ``telemetry.decimation`` cycles (status at once after a fault), and systemd."""
@@ -619,6 +642,8 @@ class ExoService:
             "faults": self.faults, "safety": {"clamps": self.safety.clamps, "rate_limits": self.safety.rate_limits},
             # Frames this node sent that a receiver's full queue dropped (the exo_unix bus counts them).
             "can_frames_dropped": getattr(getattr(self.motors, "bus", None), "overruns", None),
+            "can_errors": self.can_errors,
+            "can_log": self.motors.log_summary(),
             "recording": self.recording,
             "realtime": notes, "transitions": [[round(t, 3), a, b] for t, a, b in self.sm.history],
             "worker_deaths": self.worker_deaths, "worker_restarts": self._restarts, "resumes": self.resumes,

@@ -1,7 +1,8 @@
 """Supervision of the service's worker processes: each death is reported with its cause, at once.
 
 A thread waits on the processes' sentinels (readable the moment a process ends),
-so a death reaches the loop within a cycle, not after the camera's timeout. The
+and the loop looks at them on every cycle, so a death reaches the loop within a
+cycle, not after the camera's timeout. The
 cause is the worker's name, its signal or exit code, and the last line of the
 traceback it left: each worker runs under :func:`run_worker`, which writes an
 escaping exception's traceback, and faulthandler's dump on a fatal signal
@@ -14,6 +15,7 @@ import faulthandler
 import logging
 import os
 import queue
+import select
 import signal
 import threading
 import time
@@ -101,6 +103,7 @@ class Supervisor:
 
     def __init__(self):
         self._procs: dict[str, tuple] = {}  # name -> (process, crash path)
+        self._by_sentinel: dict | None = None
         self._lock = threading.Lock()
         self._events: queue.SimpleQueue[Death] = queue.SimpleQueue()
         self._wake_r, self._wake_w = os.pipe()
@@ -111,15 +114,23 @@ class Supervisor:
     def watch(self, name: str, proc, crash_path: str | None = None) -> None:
         with self._lock:
             self._procs[name] = (proc, crash_path)
+            self._by_sentinel = None
         os.write(self._wake_w, b"w")
 
     def unwatch(self, name: str) -> None:
         """Stop watching ``name`` (before stopping it on purpose)."""
         with self._lock:
             self._procs.pop(name, None)
+            self._by_sentinel = None
         os.write(self._wake_w, b"w")
 
     def deaths(self) -> list[Death]:
+        """The deaths seen since the last call, looking at the sentinels now as well (the caller's loop
+        need not wait for this thread to be scheduled: a select of a few descriptors, microseconds)."""
+        watched = self._watched()
+        if watched:
+            ready, _, _ = select.select(list(watched), [], [], 0)
+            self._take(ready, watched, time.monotonic())
         out = []
         while True:
             try:
@@ -127,31 +138,39 @@ class Supervisor:
             except queue.Empty:
                 return out
 
+    def _watched(self) -> dict:
+        """Sentinel -> (name, process, crash path), made anew only after a change (the loop asks each cycle)."""
+        with self._lock:
+            if self._by_sentinel is None:
+                self._by_sentinel = {p.sentinel: (n, p, c) for n, (p, c) in self._procs.items() if p.pid is not None}
+            return self._by_sentinel
+
+    def _take(self, ready, by_sentinel: dict, now: float) -> None:
+        for r in ready:
+            name, proc, crash = by_sentinel[r]
+            with self._lock:
+                if self._procs.get(name, (None,))[0] is not proc:
+                    continue  # unwatched meanwhile (stopped on purpose), or taken by the other caller
+                del self._procs[name]
+                self._by_sentinel = None
+            proc.join(timeout=1.0)
+            where = None
+            if crash:
+                try:
+                    with open(crash) as f:
+                        where = last_traceback_line(f.read())
+                except OSError:
+                    pass
+            self._events.put(Death(name, proc.pid, proc.exitcode, describe_exit(proc.exitcode), where, now))
+
     def _run(self) -> None:
         while not self._stop.is_set():
-            with self._lock:
-                watched = dict(self._procs)
-            by_sentinel = {p.sentinel: (n, p, c) for n, (p, c) in watched.items() if p.pid is not None}
+            by_sentinel = self._watched()
             ready = connection.wait([*by_sentinel, self._wake_r], timeout=1.0)
             now = time.monotonic()
-            for r in ready:
-                if r == self._wake_r:
-                    os.read(self._wake_r, 4096)
-                    continue
-                name, proc, crash = by_sentinel[r]
-                with self._lock:
-                    if self._procs.get(name, (None,))[0] is not proc:
-                        continue  # unwatched meanwhile: stopped on purpose
-                    del self._procs[name]
-                proc.join(timeout=1.0)
-                where = None
-                if crash:
-                    try:
-                        with open(crash) as f:
-                            where = last_traceback_line(f.read())
-                    except OSError:
-                        pass
-                self._events.put(Death(name, proc.pid, proc.exitcode, describe_exit(proc.exitcode), where, now))
+            if self._wake_r in ready:
+                os.read(self._wake_r, 4096)
+            self._take([r for r in ready if r != self._wake_r], by_sentinel, now)
 
     def close(self) -> None:
         self._stop.set()
