@@ -244,19 +244,21 @@ def matrix(args) -> list[dict]:
                     row = run_case(fault, moment, Path(d))
                 row["rep"] = rep
                 rows.append(row)
-                print(json.dumps({k: row.get(k) for k in ("fault", "moment", "outcome", "to_hold_ms", "to_seen_ms", "to_fault_ms",
-                                                          "fault_published", "outside_limits", "over_speed")}),
+                print(json.dumps({k: row.get(k) for k in ("fault", "moment", "outcome", "to_hold_ms", "to_seen_ms",
+                                                          "to_fault_ms", "fault_published", "outside_limits",
+                                                          "over_speed")}),
                       flush=True)
     return rows
 
 
 def table(rows: list[dict]) -> str:
-    out = ["| fault | moment | outcome | to hold (ms) | published | outside / over speed |",
-           "|---|---|---|---|---|---|"]
+    out = ["| fault | moment | outcome | to fault (ms) | to hold (ms) | published | outside / over speed (of) |",
+           "|---|---|---|---|---|---|---|"]
+    ms = lambda v: "" if v is None else f"{v:.1f}"  # noqa: E731
     for r in rows:
-        th = "" if r.get("to_hold_ms") is None else f"{r['to_hold_ms']:.1f}"
-        out.append(f"| {r['fault']} | {r['moment']} | {r['outcome']} | {th} | {(r.get('fault_published') or '')[:60]}"
-                   f" | {r.get('outside_limits', '-')} / {r.get('over_speed', '-')} |")
+        out.append(f"| {r['fault']} | {r['moment']} | {r['outcome']} | {ms(r.get('to_fault_ms'))} | "
+                   f"{ms(r.get('to_hold_ms'))} | {(r.get('fault_published') or '')[:70]}"
+                   f" | {r.get('outside_limits', '-')} / {r.get('over_speed', '-')} ({r.get('commands', '-')}) |")
     return "\n".join(out)
 
 

@@ -58,8 +58,9 @@ class MockMotorBus:
     replies), ``answer_every(id, n)`` (only every n-th frame answered), ``fail(id,
     code)`` (an error code in every reply), ``bus_error()`` (an error frame on
     the bus, a bus error by default) and ``bus_off(s)`` (the service's controller
-    reports bus-off and nothing passes for ``s`` seconds; then it reports its restart). Replies go out on ``reply_id``, ``reply_len`` bytes long (8 as CubeMars
-    firmware, 6 as the mini-cheetah's).
+    reports bus-off and nothing passes for ``s`` seconds; then it reports its
+    restart). Replies go out on ``reply_id``, ``reply_len`` bytes long (8 as
+    CubeMars firmware, 6 as the mini-cheetah's).
     """
 
     def __init__(self, motors: list[MockMotor], channel: str = "exo0", interface: str = "virtual",
