@@ -40,7 +40,7 @@ def files(tmp_path_factory):
 
 
 @pytest.mark.parametrize("name, problem", [
-    ("missing.ply", "no such file"), ("empty.ply", "empty file"), ("garbage.pcd", "no points could be read"),
+    ("missing.ply", "no such file"), ("empty.ply", "empty file"), ("garbage.pcd", "not a PCD file"),
     ("truncated.ply", "corrupt or truncated"), ("truncated.pcd", "truncated"),
     ("nan.npy", "only NaN"), ("cube.npy", "shape (3, 3, 3)"), ("truncated.npy", "corrupt or truncated"),
     ("notes.txt", "unknown file type"), ("fake.png", "corrupt or truncated"),

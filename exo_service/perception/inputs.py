@@ -1,7 +1,7 @@
 """Reading point clouds and depth images from files, with errors that name the problem.
 
-Clouds: PLY and PCD (open3d), ``.npy`` (N x 3), ``.mat`` (the reference
-implementation's files: variable ``P_present``). Depth images: 16-bit PNG or a
+Clouds: PLY (open3d), PCD (:mod:`.pcd`; open3d for compressed ones), ``.npy``
+(N x 3), ``.mat`` (the reference implementation's files: variable ``P_present``). Depth images: 16-bit PNG or a
 2-D ``.npy``, millimetres, 0 = no data, with pinhole intrinsics given or read from
 a JSON file beside the image (``<name>.json`` with fx, fy, cx, cy).
 """
@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .depth import Intrinsics
+from .pcd import PcdError, read_pcd
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".npy", ".mat")
 DEPTH_SUFFIXES = (".png", ".npy")
@@ -62,7 +63,13 @@ def load(path: str | Path, units: str = "m", intrinsics: Intrinsics | None = Non
     if p.stat().st_size == 0:
         raise InputError(p, "empty file")
     try:
-        if suffix in (".ply", ".pcd"):
+        if suffix == ".pcd":
+            try:
+                pts = read_pcd(p)
+            except PcdError as exc:
+                raise InputError(p, str(exc)) from None
+            return _cloud(p, pts if pts is not None else _read_open3d(p), units)
+        if suffix == ".ply":
             return _cloud(p, _read_open3d(p), units)
         if suffix == ".mat":
             return _cloud(p, _read_mat(p), units)
