@@ -1,7 +1,8 @@
 """The fault matrix and the soak run of the service on mock drivers.
 
-``matrix``: each fault injected at three moments (standing: while the workers warm up; stairs
-confirmed: with the climb waiting for its command; mid-swing: half a second into the climb), each
+``matrix``: each fault injected at three moments (standing: the loop running 1.5 s, the wearer
+walking up to the stairs; stairs confirmed: with the climb waiting for its command; mid-swing: half a
+second into the climb), each
 (fault, moment) ``--repeat`` times. Per run: the outcome (hold, recovered, finished), the time from
 the injection to the hold, the fault as published on exo/<id>/status, and an independent decode of
 the run's candump log counting commands outside the joint limits or above the speed limit (1.0x the
@@ -144,9 +145,9 @@ def _bus_violations(log: Path, cfg: dict) -> dict:
 
 def run_case(fault: str, moment: str, tmp: Path) -> dict:
     overrides, action, kinds = FAULTS[fault]
-    # Config-timed faults (the camera lives in perception's process): at 0.2 s of the camera's stream for
-    # standing, 8 s (the 2-step climb is under way) otherwise.
-    t = {"standing": 0.2, "confirmed": 3.0, "mid-swing": 8.0}[moment]
+    # Config-timed faults (the camera lives in perception's process), in the camera's stream time: standing at
+    # 1 s (frames measured, the wearer walking up), confirmed at 3 s, mid-swing at 8 s (the 2-step climb under way).
+    t = {"standing": 1.0, "confirmed": 3.0, "mid-swing": 8.0}[moment]
     ov = {k: v.format(t=t) for k, v in overrides.items()}
     if moment == "confirmed":
         ov["telemetry"] = "commands = true"
@@ -177,6 +178,11 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
             time.sleep(0.005)
         if moment == "mid-swing":
             time.sleep(0.5)
+        if moment == "standing":
+            # The loop running for 1.5 s (past the devices' start-up grace of 1 s), the wearer still walking up.
+            while time.monotonic() < end and svc._last_cycle is None and not svc._stop.is_set():
+                time.sleep(0.005)
+            time.sleep(1.5)
         if svc.sm.mode.value not in want:
             info["missed_moment"] = svc.sm.mode.value
             return

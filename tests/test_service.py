@@ -252,6 +252,36 @@ def test_a_stalled_camera_mid_climb_holds_on_the_camera_timeout(tmp_path):
     assert seen and any("no camera frame" in " ".join(s["faults"]) for s in seen), seen[-1:]
 
 
+def test_a_camera_silent_while_standing_is_published_and_the_climb_waits_for_it(tmp_path):
+    # Stalled from 1 s to 4 s of its stream, while the wearer walks up: a fault to see, not a hold; the stairs
+    # are confirmed from frames after it and climbed.
+    cfg, port = _config(tmp_path, camera="stall_at_s = 1.0\nstall_s = 3.0")
+    cfg["safety"]["camera_timeout_s"] = 0.5
+    summary, log, seen = _run(cfg, tmp_path, None, None, port)
+    (fault,) = summary["faults"]
+    assert fault["kind"] == "camera" and not fault["held"] and fault["mode"] == "standing", fault
+    assert "standing: no climb until frames return" in fault["message"]
+    assert summary["state"] == "finished" and summary["steps_climbed"] == summary["scene"]["steps"]
+    confirmed = next(t for t, _, b in summary["transitions"] if b == "stairs_confirmed")
+    assert confirmed > fault["t_mono"] - 0.001, (fault, summary["transitions"])  # after the silence, not before
+    assert seen and any("standing: no climb" in " ".join(s["faults"]) for s in seen)
+    _check_bus_is_safe(log, cfg)
+
+
+def test_a_warning_does_not_hide_a_hold_of_its_kind(tmp_path):
+    from exo_service.service.statemachine import Mode
+
+    cfg, _ = _config(tmp_path)
+    svc = ExoService(cfg)
+    svc._fault("camera", "no camera frame for 600 ms (standing: no climb until frames return)", hold=False)
+    assert svc.sm.mode is Mode.STANDING and not svc.safety.holding
+    svc._fault("camera", "no camera frame for 600 ms (standing: ...)", hold=False)  # once
+    svc._fault("camera", "no camera frame for 700 ms")
+    assert svc.sm.mode is Mode.HOLD and svc.safety.holding
+    svc._fault("camera", "no camera frame for 800 ms")  # once held, once
+    assert [f["held"] for f in svc.faults] == [False, True]
+
+
 def test_half_the_frames_dropped_is_no_fault(tmp_path):
     # Half the frames lost: the rest still confirm the stairs, and a lost frame is no fault of itself (with
     # the camera timeout of these tests: on this shared host 0.5 s passed between measured frames with a

@@ -88,7 +88,7 @@ class ExoService:
         # in either order, and the climb needs both.
         self._plan1: tuple[dict, float] | None = None
         self._confirmed: tuple[dict, float] | None = None
-        self._active_faults: set[str] = set()  # kinds recorded since the last resume
+        self._active_faults: dict[str, bool] = {}  # kinds recorded since the last resume: held or not
         self._status_due = False  # a status to publish at the next cycle (after a fault)
         self._hold_since = 0.0
         # The loop's state between its steps (see run).
@@ -121,9 +121,10 @@ class ExoService:
     def _fault(self, kind: str, message: str, hold: bool = True, once: bool = True) -> None:
         """Record, log and publish a fault; with ``hold``, hold the posture. ``once``: one record per kind
         until a resume (a silent motor keeps reporting, with a new age each time)."""
-        if once and kind in self._active_faults:
+        # A kind recorded without a hold (a warning while standing) must not hide the same kind that holds.
+        if once and kind in self._active_faults and (self._active_faults[kind] or not hold):
             return
-        self._active_faults.add(kind)
+        self._active_faults[kind] = self._active_faults.get(kind, False) or hold
         log.warning("fault: %s: %s", kind, message)
         self.faults.append({"kind": kind, "message": message, "t": time.time(), "t_mono": time.monotonic(),
                             "mode": self.sm.mode.value, "held": hold})
@@ -429,9 +430,13 @@ class ExoService:
                 self.sm.go(Mode.CLIMBING, "auto" if s["step_trigger"] == "auto" else "command")
                 self.current, self.plan_t0 = self.step_plans[1], now
                 self.perception.want_step.value = 2
-        if (self.sm.mode is Mode.CLIMBING and self.last_frame_t is not None
-                and now - self.last_frame_t > safety_cfg["camera_timeout_s"]):
-            self._fault("camera", f"no camera frame for {(now - self.last_frame_t) * 1e3:.0f} ms")
+        if self.last_frame_t is not None and now - self.last_frame_t > safety_cfg["camera_timeout_s"]:
+            silent = f"no camera frame for {(now - self.last_frame_t) * 1e3:.0f} ms"
+            if self.sm.mode in (Mode.CLIMBING, Mode.CONFIRMED):
+                self._fault("camera", silent)
+            elif self.sm.mode is Mode.STANDING:
+                # Nothing to hold for, but the operator must know: no staircase is confirmed meanwhile.
+                self._fault("camera", f"{silent} (standing: no climb until frames return)", hold=False)
 
     def _update(self, now: float):
         """The wanted setpoint (rad, JOINTS order) as the state machine has it; a hold's resume begins here."""
