@@ -105,7 +105,8 @@ FAULTS = {
     "half the frames dropped": ({"camera": "drop_every = 2"}, None, ()),
     "IMU garbage": ({}, lambda svc: svc.rig.call("imu", "start_garbage"), ("imu",)),
     "IMU bad checksums": ({"imu": "bit_error_rate = 0.02"}, None, ("imu",)),
-    "IMU unplugged": ({}, lambda svc: svc.rig.call("imu", "unplug"), ("imu",)),
+    "IMU unplugged and replugged": ({}, lambda svc: (svc.rig.call("imu", "unplug"), time.sleep(1.0),
+                                                    svc.rig.call("imu", "replug")), ("imu",)),
     "a motor silent": ({}, lambda svc: svc.rig.call("motors", "silence", 2), ("motor",)),
     "a motor's replies late (30 ms)": ({}, lambda svc: svc.rig.call("motors", "delay", 2, 0.03), ("motor",)),
     "a motor error code": ({}, lambda svc: svc.rig.call("motors", "fail", 3, 1), ("motor",)),
@@ -233,7 +234,7 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
            "to_fault_ms": next(((f["t_mono"] - info["t"]) * 1e3 for f in faults if f["kind"] in kinds),
                                None) if "t" in info and action is not None else None,
            "injected_in": info.get("mode"), "missed_moment": info.get("missed_moment"), "error": info.get("error"),
-           "restarts": summary["worker_restarts"], "true_cause": (not kinds) or any(k in kinds for k in
+           "restarts": summary["worker_restarts"], "imu_reconnects": summary["imu_reconnects"], "true_cause": (not kinds) or any(k in kinds for k in
                                                                                   [f["kind"] for f in faults])}
     # With the disk full, the commands up to the moment it filled (the log has no more).
     row.update(row_bus if disk is not None else _bus_violations(can_log, cfg))

@@ -136,6 +136,14 @@ def test_real_adapter_reads_the_mock_through_a_pty():
         writer.unplug()
         assert _wait(lambda: not imu.read()[0].ok, 1.0)
         assert "imu" in imu.read()[0].message
+        # Plugged in again at the same path: reopened from its error state, samples flow again.
+        assert _wait(lambda: imu.state is State.ERROR, 1.0)
+        with pytest.raises(DriverError, match="cannot open"):
+            imu.configure()  # nothing at the path yet
+        writer.replug()
+        imu.configure()
+        imu.activate()
+        assert _wait(lambda: imu.read()[0].ok)
     finally:
         imu.close()
         writer.stop()

@@ -300,6 +300,17 @@ def test_imu_babbling_garbage(tmp_path):
         svc, lambda s: s.rig.call("imu", "start_garbage")), "imu")
 
 
+def test_imu_unplugged_and_replugged_mid_climb_holds_and_is_reopened(tmp_path):
+    def unplug_replug(svc):
+        svc.rig.call("imu", "unplug")
+        time.sleep(1.0)
+        svc.rig.call("imu", "replug")
+
+    summary = _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, unplug_replug), "imu")
+    assert summary["imu_reconnects"] >= 1, summary["faults"]
+    assert [f["kind"] for f in summary["faults"]] == ["imu"], summary["faults"]  # once, its cause
+
+
 def test_motor_stops_replying(tmp_path):
     _fault_case(tmp_path, {}, lambda svc: _when_climbing(svc, lambda s: s.rig.call("motors", "silence", 2)), "no reply")
 

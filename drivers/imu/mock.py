@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import select
+import tempfile
 import threading
 import time
 import tty
@@ -21,7 +22,8 @@ class MockImuWriter:
 
     Knobs: ``noise_deg`` on the angles, ``bit_error_rate`` (a random bit flipped in a
     byte), ``garbage_every`` (random bytes between frames), ``garbage_from_s`` (only
-    garbage from then on), ``unplug_at_s`` (the pty closes, as a pulled cable).
+    garbage from then on), ``unplug_at_s`` (the pty closes, as a pulled cable; ``replug()``
+    brings a new one at the same :attr:`port`, a symlink as under /dev/serial/by-id).
     It takes the sensor's commands (FF AA register low high) from the pty, keeps
     them in :attr:`commands`, and follows a new output rate (RRATE); the baud rate
     means nothing on a pty. ``takes_commands=False``: a sensor that ignores them.
@@ -35,11 +37,10 @@ class MockImuWriter:
         self.bit_error_rate, self.garbage_every, self.unplug_at_s = bit_error_rate, garbage_every, unplug_at_s
         self.garbage_from_s = garbage_from_s
         self._rng = np.random.default_rng(seed)
-        self._master, self._slave = os.openpty()
-        # Raw mode: the bytes pass untouched (no newline translation, no echo).
-        tty.setraw(self._slave)
-        tty.setraw(self._master)
-        self.port = os.ttyname(self._slave)
+        # The device's path stays while its pty changes with each plug, as /dev/serial/by-id/... does.
+        self._link_dir = tempfile.mkdtemp(prefix="exo-mock-imu-")
+        self.port = os.path.join(self._link_dir, "tty")
+        self._plug()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.frames_written = 0
@@ -118,17 +119,43 @@ class MockImuWriter:
         """Only garbage from now on."""
         self.garbage_from_s = time.monotonic() - self.t0
 
+    def _plug(self) -> None:
+        self._master, self._slave = os.openpty()
+        # Raw mode: the bytes pass untouched (no newline translation, no echo).
+        tty.setraw(self._slave)
+        tty.setraw(self._master)
+        tmp = self.port + ".new"
+        os.symlink(os.ttyname(self._slave), tmp)
+        os.replace(tmp, self.port)
+
     def unplug(self) -> None:
-        """Close both ends of the pty: the reader sees the device vanish."""
+        """Close both ends of the pty: the reader sees the device vanish, and so does its path."""
         for fd in (self._master, self._slave):
             try:
                 os.close(fd)
             except OSError:
                 pass
         self._master = self._slave = -1
+        try:
+            os.unlink(self.port)
+        except OSError:
+            pass
+
+    def replug(self) -> None:
+        """Plugged in again (after :meth:`unplug`): a new pty at the same path, frames from now on."""
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)  # it ended at the unplug
+        self.unplug_at_s = -1.0
+        self._plug()
+        self._thread = threading.Thread(target=self._run, name="mock-imu", daemon=True)
+        self._thread.start()
 
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
         self.unplug()
+        try:
+            os.rmdir(self._link_dir)
+        except OSError:
+            pass

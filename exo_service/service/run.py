@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.factory import make_imu, make_motors
-from drivers.lifecycle import DriverError
+from drivers.lifecycle import DriverError, LifecycleError, State
 from exo_service.gait.plan import JOINTS
 
 from . import workqueue
@@ -36,6 +36,8 @@ HOLD_BEFORE_EXIT_S = 3.0
 HOLD_AWAITING_RESUME_S = 60.0
 # CAN errors are counted over this long against safety.max_can_errors.
 CAN_ERROR_WINDOW_S = 1.0
+# A lost IMU is reopened this often.
+IMU_RECONNECT_EVERY_S = 1.0
 
 
 @dataclass
@@ -80,6 +82,7 @@ class ExoService:
         self._stop = threading.Event()
         self.setpoint = np.zeros(4)
         self.can_errors = 0  # all told, in the summary
+        self.imu_reconnects = 0
         self._can_error_times: deque[float] = deque(maxlen=1000)
         self._error_frames_seen = 0
         self.step_plans: dict = {}
@@ -237,6 +240,25 @@ class ExoService:
                 except Exception:  # noqa: BLE001
                     pass
 
+    def _reconnect_imu(self) -> None:
+        """Reopen an IMU whose device was lost (its state is error) once a second, off the loop's thread: opening
+        it listens for the sensor for a quarter second. Its fault's hold stays until a resume."""
+        last_failure = None
+        while not self._stop.wait(IMU_RECONNECT_EVERY_S):
+            if self.imu.state is not State.ERROR:
+                continue
+            try:
+                self.imu.configure()
+                self.imu.activate()
+            except (DriverError, LifecycleError) as exc:
+                if str(exc) != last_failure:  # once per reason, not once a second
+                    log.warning("imu: not back yet: %s", exc)
+                    last_failure = str(exc)
+                continue
+            last_failure = None
+            self.imu_reconnects += 1
+            log.warning("imu: reconnected to %s", self.imu.port)
+
     def run(self, duration_s: float | None = None, give_up_s: float | None = None) -> dict:
         """Run the loop: for ``duration_s`` (None: the config's; 0: until the climb is done or a hold has
         lasted HOLD_BEFORE_EXIT_S), and never beyond ``give_up_s`` when given. The summary."""
@@ -252,6 +274,9 @@ class ExoService:
         watchdog.start()
         # Placed as the helpers are: left SCHED_OTHER on any CPU it could be preempted holding the GIL.
         self._place_helper(watchdog)
+        reconnect = threading.Thread(target=self._reconnect_imu, name="imu-reconnect", daemon=True)
+        reconnect.start()
+        self._place_helper(reconnect)
         # A full collection takes tens of milliseconds: done before this thread outranks the helpers on its CPU
         # (at SCHED_FIFO it kept the IMU reader off the CPU for 67 ms). Frozen, what is loaded stays out of
         # collections; with the collector off, the loop never pauses for one.
@@ -403,9 +428,11 @@ class ExoService:
                 continue
             if res["kind"] == "fault":
                 kind = "gait" if res["message"].startswith("gait") else "camera"
-                if self.sm.mode in (Mode.CLIMBING, Mode.CONFIRMED) or kind == "gait" or \
-                        "camera" in res["message"]:
+                if kind == "gait" or self.sm.mode in (Mode.CLIMBING, Mode.CONFIRMED):
                     self._fault(kind, res["message"])
+                elif "camera" in res["message"]:
+                    # Standing, nothing to hold for; no staircase is confirmed without its frames.
+                    self._fault(kind, f"{res['message']} (standing: no climb until frames return)", hold=False)
                 continue
             self.last_frame_t = now
             self.perception_latency_ms.append((res["t_done"] - res["t_frame"]) * 1e3)
@@ -648,6 +675,7 @@ class ExoService:
             # Frames this node sent that a receiver's full queue dropped (the exo_unix bus counts them).
             "can_frames_dropped": getattr(getattr(self.motors, "bus", None), "overruns", None),
             "can_errors": self.can_errors,
+            "imu_reconnects": self.imu_reconnects,
             "can_log": self.motors.log_summary(),
             "recording": self.recording,
             "realtime": notes, "transitions": [[round(t, 3), a, b] for t, a, b in self.sm.history],
