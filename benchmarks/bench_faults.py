@@ -234,8 +234,8 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
            "to_fault_ms": next(((f["t_mono"] - info["t"]) * 1e3 for f in faults if f["kind"] in kinds),
                                None) if "t" in info and action is not None else None,
            "injected_in": info.get("mode"), "missed_moment": info.get("missed_moment"), "error": info.get("error"),
-           "restarts": summary["worker_restarts"], "imu_reconnects": summary["imu_reconnects"], "true_cause": (not kinds) or any(k in kinds for k in
-                                                                                  [f["kind"] for f in faults])}
+           "restarts": summary["worker_restarts"], "imu_reconnects": summary["imu_reconnects"],
+           "true_cause": (not kinds) or any(k in kinds for k in [f["kind"] for f in faults])}
     # With the disk full, the commands up to the moment it filled (the log has no more).
     row.update(row_bus if disk is not None else _bus_violations(can_log, cfg))
     return row
