@@ -1,7 +1,7 @@
 """The L0 solver the project does not use, kept to compare against: a banded Cholesky compiled by numba.
 
 Left-looking within each column's skyline. benchmarks/bench_perception.py times it against the one
-in use (SciPy's cholesky_banded / cho_solve_banded, exo_service/perception/banded.py) on the same
+in use (SciPy's LAPACK wrappers dpbtrf / dpbtrs, exo_service/perception/banded.py) on the same
 systems, so the choice is measured again on every run.
 """
 
@@ -17,7 +17,9 @@ def solve(flat, offsets, kds, starts, stops, perm, s, rhs):
     rhs = np.ascontiguousarray(rhs, dtype=np.float64)
     offsets, kds, starts, stops, perm = (np.ascontiguousarray(a, dtype=np.int64)
                                          for a in (offsets, kds, starts, stops, perm))
-    _check_structure(flat, offsets, kds, starts, stops, perm, rhs)
+    if rhs.ndim != 2 or rhs.shape[0] != len(perm):
+        raise ValueError(f"rhs must be (N, C) with N = {len(perm)}, got {rhs.shape}")
+    _check_structure(flat, offsets, kds, starts, stops, perm)
     out = np.empty_like(rhs)
     if _solve_blocks(flat, offsets, kds, starts, stops, perm, float(s), rhs, out) >= 0:
         raise ValueError("not positive definite")

@@ -71,14 +71,14 @@ def real_clouds(repeat: int, baseline: bool) -> dict:
 
 def solver_comparison(repeat: int) -> dict:
     """The L0 systems of the real clouds and of four full frames, solved by the solver in use (SciPy's
-    cholesky_banded / cho_solve_banded per block) and by a banded Cholesky compiled by numba
+    LAPACK wrappers dpbtrf / dpbtrs per block) and by a banded Cholesky compiled by numba
     (benchmarks/banded_numba.py): time per input (median of ``repeat``) and the largest difference."""
     import banded_numba  # beside this script
     from scipy.io import loadmat
 
     from exo_service.perception import banded, l0
 
-    used = banded.shifted_banded_solve
+    used, system = banded.shifted_banded_solve, banded.BandedSystem
     out = {}
     inputs = {"real clouds": [loadmat(f)["P_present"] / 1000.0 for f in sorted(REAL.glob("P_present_*.mat"))],
               "full frames": [render(Scene(direction=d, walls=True), Pose(height_m=1.1, pitch_deg=p), seed=i)
@@ -87,11 +87,18 @@ def solver_comparison(repeat: int) -> dict:
     for name, items in inputs.items():
         systems = []
 
-        def spy(*args, systems=systems):
-            systems.append(args)
-            return used(*args)
+        class Spy(system):
+            """The systems the pipeline solves, kept to solve again with each solver."""
 
-        l0.shifted_banded_solve = spy
+            def __init__(self, *args):
+                super().__init__(*args)
+                self.args = args
+
+            def solve(self, s, rhs, systems=systems):
+                systems.append((*self.args, s, np.array(rhs)))
+                return super().solve(s, rhs)
+
+        l0.BandedSystem = Spy
         try:
             for it in items:
                 if name == "real clouds":
@@ -99,7 +106,7 @@ def solver_comparison(repeat: int) -> dict:
                 else:
                     measure_depth(it.depth_m, it.intrinsics, pitch_rad=np.deg2rad(it.pose.pitch_deg))
         finally:
-            l0.shifted_banded_solve = used
+            l0.BandedSystem = system
         if not systems:
             continue
         diff = max(float(np.abs(used(*a) - banded_numba.solve(*a)).max()) for a in systems)
@@ -320,7 +327,7 @@ def report(results: dict) -> str:
                        f"schedule: median ratio {np.median(ratios):.0f}x")
     for name, sc in results.get("solver", {}).items():
         out.append(f"\nL0 solver on the {name}' systems ({sc['solves_each']:.0f} solves each): SciPy's "
-                   f"cholesky_banded + cho_solve_banded (in use) {sc['scipy_ms_each']:.2f} ms each, a banded "
+                   f"LAPACK wrappers dpbtrf + dpbtrs (in use) {sc['scipy_ms_each']:.2f} ms each, a banded "
                    f"Cholesky compiled by numba {sc['numba_ms_each']:.2f} ms "
                    f"({sc['numba_ms_each'] / sc['scipy_ms_each']:.2f}x); largest difference {sc['max_abs_diff']:.1e}")
     ff = results.get("full_frame")

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .banded import shifted_banded_solve
+from .banded import BandedSystem
 
 
 @dataclass(frozen=True)
@@ -136,16 +136,14 @@ class _ShiftedSystem:
     """Solves (I + s G) x = b for one G on :class:`BandedBlocks` and any s > 0."""
 
     def __init__(self, blocks: BandedBlocks, bands: np.ndarray):
-        self._blocks = blocks
-        self._bands = bands
+        # Checked once here; each continuation step is then a solve for a new shift.
+        self._system = BandedSystem(bands, blocks.offsets, blocks.kd, blocks.starts, blocks.stops, blocks.perm)
         self.solves = 0
 
     def solve(self, s: float, rhs: np.ndarray) -> np.ndarray:
         self.solves += 1
-        b = self._blocks
         two_d = rhs.ndim == 2
-        x = shifted_banded_solve(self._bands, b.offsets, b.kd, b.starts, b.stops, b.perm, float(s),
-                                 np.ascontiguousarray(rhs if two_d else rhs[:, None], dtype=np.float64))
+        x = self._system.solve(float(s), rhs if two_d else rhs[:, None])
         return x if two_d else x[:, 0]
 
 
