@@ -104,11 +104,13 @@ FAULTS = {
     "camera stalled": ({"camera": "stall_at_s = {t}\nstall_s = 60.0"}, None, ("camera",)),
     "half the frames dropped": ({"camera": "drop_every = 2"}, None, ()),
     "IMU garbage": ({}, lambda svc: svc.rig.call("imu", "start_garbage"), ("imu",)),
-    "IMU bad checksums": ({"imu": "bit_error_rate = 0.02"}, None, ("imu",)),
+    # The reader drops the bad frames and resynchronises: enough good ones remain, no fault expected.
+    "IMU bad checksums": ({"imu": "bit_error_rate = 0.02"}, None, ()),
     "IMU unplugged and replugged": ({}, lambda svc: (svc.rig.call("imu", "unplug"), time.sleep(1.0),
                                                     svc.rig.call("imu", "replug")), ("imu",)),
     "a motor silent": ({}, lambda svc: svc.rig.call("motors", "silence", 2), ("motor",)),
-    "a motor's replies late (30 ms)": ({}, lambda svc: svc.rig.call("motors", "delay", 2, 0.03), ("motor",)),
+    # Late, but within the motors' 50 ms timeout: no fault expected.
+    "a motor's replies late (30 ms)": ({}, lambda svc: svc.rig.call("motors", "delay", 2, 0.03), ()),
     "a motor error code": ({}, lambda svc: svc.rig.call("motors", "fail", 3, 1), ("motor",)),
     "CAN error frames": ({}, lambda svc: [svc.rig.call("motors", "bus_error") for _ in range(10)], ("can",)),
     "CAN bus-off (1 s)": ({}, lambda svc: svc.rig.call("motors", "bus_off", 1.0), ("can",)),
@@ -235,7 +237,8 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
                                None) if "t" in info and action is not None else None,
            "injected_in": info.get("mode"), "missed_moment": info.get("missed_moment"), "error": info.get("error"),
            "restarts": summary["worker_restarts"], "imu_reconnects": summary["imu_reconnects"],
-           "true_cause": (not kinds) or any(k in kinds for k in [f["kind"] for f in faults])}
+           # The first fault names the cause injected; where none is expected, none was raised.
+           "true_cause": bool(faults) and faults[0]["kind"] in kinds if kinds else not faults}
     # With the disk full, the commands up to the moment it filled (the log has no more).
     row.update(row_bus if disk is not None else _bus_violations(can_log, cfg))
     return row

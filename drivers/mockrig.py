@@ -9,16 +9,25 @@ fault injection reaches them through :meth:`MockRig.call`.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 
 from .lifecycle import DriverError
 from .spawn import settle, start_process
 
+# The mock devices' nice value where the process may raise its priority (root, CAP_SYS_NICE).
+MOCKS_NICE = -10
 # Interfaces that carry frames between processes; python-can's virtual bus does not.
 SHARED_INTERFACES = ("exo_unix", "socketcan")
 
 
 def _rig_main(conn, imu: dict | None, motors: dict | None, walk, cpu: int) -> None:
     settle(cpu, name="exo-mocks")
+    # The devices this stands for answer on processors of their own, whatever the host does: ahead of the
+    # workers where they share a CPU (workers starting up starved it past the motors' 50 ms timeout).
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, MOCKS_NICE)
+    except (PermissionError, AttributeError):
+        pass  # unprivileged: at the workers' priority, as before
     from .imu.mock import MockImuWriter
     from .motors.mock import MockMotor, MockMotorBus
 

@@ -1,7 +1,6 @@
 """The soak: the mock climb, up and down in turn, repeated in one process (benchmarks/bench_faults.py soak).
 
-``EXO_SOAK_MINUTES`` sets its length (1 by default, at least 4 climbs: make test must stay well under 10
-minutes on a shared 2-CPU host; make bench runs 30).
+``EXO_SOAK_MINUTES`` sets its length (2 by default, at least 4 climbs; make bench runs 30).
 """
 
 import importlib.util
@@ -19,7 +18,7 @@ def _bench():
 
 
 def test_repeated_climbs_leak_nothing_and_all_finish(tmp_path):
-    res = _bench().soak(float(os.environ.get("EXO_SOAK_MINUTES", "1")), str(tmp_path))
+    res = _bench().soak(float(os.environ.get("EXO_SOAK_MINUTES", "2")), str(tmp_path))
     climbs = res["climbs"]
     assert len(climbs) >= 2 and {c["direction"] for c in climbs} == {"ascending", "descending"}
     assert res["all_finished"], [(c["direction"], c["state"], c["faults"]) for c in climbs]

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from drivers.mockrig import MOCKS_NICE
 from exo_service.service.resume import StandingMove
 from exo_service.service.supervisor import last_traceback_line
 from tests.test_service import GIVE_UP_S, REPO, _check_bus_is_safe, _config, _run, _send_command, _when_climbing
@@ -39,6 +40,10 @@ def test_every_process_of_the_service_is_named(tmp_path):
         # Each names itself first thing, once its interpreter is up.
         assert _wait(lambda: all(_comm(pid) == name for name, pid in procs.items()), 30), \
             {name: _comm(pid) for name, pid in procs.items()}
+        # The mock devices ahead of the workers on a shared CPU, where the process may raise its priority.
+        if os.geteuid() == 0:
+            nice = {name: os.getpriority(os.PRIO_PROCESS, pid) for name, pid in procs.items()}
+            assert nice["exo-mocks"] == MOCKS_NICE < min(nice["exo-perception"], nice["exo-planner"]), nice
     finally:
         svc.stop()
     # The main process, as exo-service run names it.

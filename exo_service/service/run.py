@@ -554,6 +554,7 @@ class ExoService:
         stands meanwhile, without plans. After ``service.worker_restarts`` restarts there is no other."""
         self._restarting = True
         self._restarts += 1
+        self.last_frame_t = None  # no frames while the workers restart: their silence is timed from the first
         n = self._restarts
         self.step_plans.clear()
         self._plan1 = self._confirmed = None
