@@ -64,8 +64,13 @@ def test_other_fields_padding_doubles_and_an_organized_cloud_with_nan(tmp_path):
 
 @pytest.mark.parametrize("blob, problem", [
     (_head() + b"\0" * 20, "truncated: the header declares 3 points, 1 could be read"),
-    (_head(data="ascii") + b"1 2 3\n4 5", "truncated: the header declares 3 points, 1 could be read"),
-    (_head(data="ascii") + b"1 2 3\n4 5 6\n7 8 nine\n", "ascii data"),
+    (_head(data="ascii") + b"1 2 3\n4 5", "truncated: the header declares 3 points, the data has 2 lines"),
+    (_head(data="ascii") + b"1 2 3\n4 5 6\n7 8 nine\n", "point 2 has a value that is not a number"),
+    # One point a line: a short line is not made up from the next one.
+    (_head(w=2, data="ascii") + b"1 2\n3 4 5\n6\n", "point 0 has 2 values, the fields make 3"),
+    (_head(w=1, data="ascii") + b"1 2 3 4\n", "point 0 has 4 values, the fields make 3"),
+    (_head(size="4 4 4 1", fields="x y z rgb", type="F F F F", count="1 1 1 1"), "field rgb: SIZE 1 TYPE F"),
+    (_head(size="2 4 4"), "field x: SIZE 2 TYPE F"),
     (_head(fields="x y intensity"), "no z field"),
     (_head(type="F I F"), "field y is TYPE I"),
     (_head(size="4 4 3"), "field z: SIZE 3"),

@@ -14,6 +14,7 @@ import numpy as np
 
 _KEYS = ("VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA")
 _KINDS = {"F": "f", "I": "i", "U": "u"}
+_SIZES = {"F": ("4", "8"), "I": ("1", "2", "4", "8"), "U": ("1", "2", "4", "8")}  # as PCL writes them
 XYZ = ("x", "y", "z")
 HEADER_MAX = 65536  # bytes; a header longer than this is not a PCD header
 
@@ -103,8 +104,9 @@ def _int(header: dict, key: str, default: int | None = None) -> int:
 def _dtype(fields, sizes, types, counts) -> np.dtype:
     parts = []
     for name, size, kind, count in zip(fields, sizes, types, counts):
-        if kind not in _KINDS or size not in ("1", "2", "4", "8") or not count.isdigit() or int(count) < 1:
-            raise PcdError(f"field {name}: SIZE {size} TYPE {kind} COUNT {count} is not a PCD field type")
+        if size not in _SIZES.get(kind, ()) or not count.isdigit() or int(count) < 1:
+            raise PcdError(f"field {name}: SIZE {size} TYPE {kind} COUNT {count} is not a PCD field type "
+                           f"(F 4 or 8, I and U 1, 2, 4 or 8 bytes, COUNT >= 1)")
         if name in XYZ and kind != "F":
             raise PcdError(f"field {name} is TYPE {kind}; coordinates must be floating point (F)")
         base = np.dtype(f"<{_KINDS[kind]}{size}")
@@ -119,14 +121,19 @@ def _dtype(fields, sizes, types, counts) -> np.dtype:
 
 def _ascii(body: bytes, dtype: np.dtype, points: int) -> np.ndarray:
     values_per_point = sum(int(np.prod(dtype[n].shape or (1,))) for n in dtype.names)
-    text = body.split()
-    if len(text) < points * values_per_point:
-        raise PcdError(f"truncated: the header declares {points} points, "
-                       f"{len(text) // values_per_point} could be read")
-    try:
-        flat = np.array(text[:points * values_per_point], dtype=float).reshape(points, values_per_point)
-    except ValueError as exc:
-        raise PcdError(f"ascii data: {exc}") from None
+    # One point a line, as PCL writes and reads them: a short or long line is an error, not a shift.
+    lines = [ln for ln in body.splitlines() if ln.strip()]
+    if len(lines) < points:
+        raise PcdError(f"truncated: the header declares {points} points, the data has {len(lines)} lines")
+    flat = np.empty((points, values_per_point))
+    for i, line in enumerate(lines[:points]):
+        words = line.split()
+        if len(words) != values_per_point:
+            raise PcdError(f"ascii data: point {i} has {len(words)} values, the fields make {values_per_point}")
+        try:
+            flat[i] = [float(w) for w in words]
+        except ValueError:
+            raise PcdError(f"ascii data: point {i} has a value that is not a number: {line[:60]!r}") from None
     rec = np.empty(points, dtype=[(n, "<f8", dtype[n].shape) if dtype[n].shape else (n, "<f8")
                                   for n in dtype.names])
     col = 0
