@@ -66,3 +66,25 @@ def test_not_positive_definite_is_an_error():
     with pytest.raises(ValueError, match="not positive definite"):
         shifted_banded_solve(flat[1:], np.array([0]), np.array([0]), np.array([0]), np.array([1]), np.arange(1),
                              1.0, np.ones((1, 1)))
+
+
+def test_what_lapack_would_take_silently_is_refused():
+    # Found by review: an inf on the diagonal and an overflowing shift both gave a wrong answer, a complex
+    # right-hand side lost its imaginary part, float offsets were truncated.
+    from exo_service.perception.banded import BandedSystem
+
+    flat = np.array([0.0, 1.0, -1.0, 2.0, -1.0, 1.0])  # kd = 1, n = 3: a path's Laplacian
+    args = dict(offsets=np.array([0]), kds=np.array([1]), starts=np.array([0]), stops=np.array([3]),
+                perm=np.arange(3))
+    bad = flat.copy()
+    bad[3] = np.inf
+    with pytest.raises(ValueError, match="real and finite"):
+        BandedSystem(bad, **args)
+    system = BandedSystem(flat, **args)
+    with pytest.raises(ValueError, match="overflows at shift"):
+        system.solve(1e308, np.ones((3, 1)))
+    with pytest.raises(ValueError, match="rhs must be real"):
+        system.solve(1.0, np.ones((3, 1)) * (1 + 1j))
+    with pytest.raises(ValueError, match="offsets must be integers"):
+        BandedSystem(flat, **dict(args, offsets=np.array([0.0])))
+    np.testing.assert_allclose(system.solve(1.0, np.ones((3, 1)))[:, 0], 1.0)  # (I + G) 1 = 1

@@ -27,6 +27,11 @@ class BandedSystem:
 
     def __init__(self, flat: np.ndarray, offsets: np.ndarray, kds: np.ndarray, starts: np.ndarray,
                  stops: np.ndarray, perm: np.ndarray):
+        for name, a in (("offsets", offsets), ("kds", kds), ("starts", starts), ("stops", stops), ("perm", perm)):
+            if np.asarray(a).dtype.kind not in "iu":
+                raise ValueError(f"banded blocks: {name} must be integers, got {np.asarray(a).dtype}")
+        if np.iscomplexobj(flat) or not np.isfinite(flat).all():
+            raise ValueError("banded blocks: the bands must be real and finite")
         self._flat = np.array(flat, dtype=np.float64, order="C", copy=True)
         self._offsets, self._kds, self._starts, self._stops, self._perm = (
             np.array(a, dtype=np.int64, order="C", copy=True) for a in (offsets, kds, starts, stops, perm))
@@ -38,6 +43,8 @@ class BandedSystem:
 
     def solve(self, s: float, rhs: np.ndarray) -> np.ndarray:
         """x with (I + s G) x = rhs, rhs (N, C). ValueError if the matrix is not positive definite."""
+        if np.iscomplexobj(rhs):
+            raise ValueError("rhs must be real")
         rhs = np.ascontiguousarray(rhs, dtype=np.float64)
         if rhs.ndim != 2 or rhs.shape[0] != self.n:
             raise ValueError(f"rhs must be (N, C) with N = {self.n}, got {rhs.shape}")
@@ -47,8 +54,11 @@ class BandedSystem:
         flat = self._flat
         for b, (offset, kd, n, rows) in enumerate(self._blocks):
             # Column-major upper band, (kd + 1) values a column, is LAPACK's upper form transposed.
-            ab = (s * flat[offset:offset + (kd + 1) * n]).reshape(n, kd + 1).T.copy()
+            with np.errstate(over="ignore"):
+                ab = (s * flat[offset:offset + (kd + 1) * n]).reshape(n, kd + 1).T.copy()
             ab[kd] += 1.0
+            if not np.isfinite(ab).all():
+                raise ValueError(f"banded system of block {b} overflows at shift {s:g}")
             # ab is (kd + 1, n), rhs[rows] (n, C): the wrappers take kd and n from these shapes.
             factor, info = dpbtrf(ab, lower=0, overwrite_ab=1)
             if info != 0:
