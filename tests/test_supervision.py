@@ -195,3 +195,64 @@ def test_the_workers_end_with_the_service(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+class _FakeProcess:
+    """A process as the supervisor sees one: a pid, a sentinel that reads at its end, an exit code."""
+
+    def __init__(self, fd: int | None = None, pid: int | None = 4242, exitcode: int = -9):
+        self.pid, self.sentinel, self.exitcode = pid, fd, exitcode
+
+    def join(self, timeout=None):
+        pass
+
+
+def _pipe_at(fd_wanted: int | None = None):
+    r, w = os.pipe()
+    if fd_wanted is not None:
+        os.dup2(r, fd_wanted)
+        os.close(r)
+        r = fd_wanted
+    return r, w
+
+
+def test_the_loop_sees_a_death_itself_at_any_descriptor_and_once():
+    import resource
+
+    from exo_service.service.supervisor import Supervisor
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    high = 1500 if soft > 1600 else None  # past select's FD_SETSIZE of 1024, where the limit allows
+    sup = Supervisor()
+    r, w = _pipe_at(high)
+    try:
+        sup._stop.set()  # the thread gone: only the loop's own look at the sentinels is left
+        os.write(sup._wake_w, b"w")
+        sup._thread.join(timeout=2.0)
+        sup.watch("perception", _FakeProcess(r))
+        assert sup.deaths() == []
+        os.close(w)  # the process ends: its sentinel reads
+        (death,) = sup.deaths()
+        assert death.worker == "perception" and death.cause == "killed by SIGKILL"
+        assert sup.deaths() == []  # reported once
+    finally:
+        os.close(r)
+        for fd in (sup._wake_r, sup._wake_w):
+            os.close(fd)
+
+
+def test_a_process_watched_before_it_started_is_seen_when_it_ends():
+    from exo_service.service.supervisor import Supervisor
+
+    sup = Supervisor()
+    r, w = os.pipe()
+    proc = _FakeProcess(None, pid=None)
+    try:
+        sup.watch("planner", proc)
+        assert sup.deaths() == []
+        proc.pid, proc.sentinel = 4343, r  # started after it was watched
+        os.close(w)
+        assert wait_for(lambda: [d.worker for d in sup.deaths()] == ["planner"], 3.0)
+    finally:
+        sup.close()
+        os.close(r)

@@ -26,6 +26,8 @@ from multiprocessing import connection
 from drivers.spawn import name_process
 
 log = logging.getLogger("exo.service")
+# The loop waits at most this long for a dead worker's exit status (the thread waits up to a second).
+LOOP_JOIN_S = 0.005
 
 
 def run_worker(name: str, crash_path: str | None, target, *args) -> None:
@@ -74,7 +76,7 @@ def last_traceback_line(text: str) -> str | None:
 
 def describe_exit(exitcode: int | None) -> str:
     if exitcode is None:
-        return "still running"
+        return "ended (exit status not known yet)"
     if exitcode < 0:
         try:
             return f"killed by {signal.Signals(-exitcode).name}"
@@ -103,7 +105,7 @@ class Supervisor:
 
     def __init__(self):
         self._procs: dict[str, tuple] = {}  # name -> (process, crash path)
-        self._by_sentinel: dict | None = None
+        self._cached: tuple[dict, select.poll] | None = None
         self._lock = threading.Lock()
         self._events: queue.SimpleQueue[Death] = queue.SimpleQueue()
         self._wake_r, self._wake_w = os.pipe()
@@ -114,23 +116,24 @@ class Supervisor:
     def watch(self, name: str, proc, crash_path: str | None = None) -> None:
         with self._lock:
             self._procs[name] = (proc, crash_path)
-            self._by_sentinel = None
+            self._cached = None
         os.write(self._wake_w, b"w")
 
     def unwatch(self, name: str) -> None:
         """Stop watching ``name`` (before stopping it on purpose)."""
         with self._lock:
             self._procs.pop(name, None)
-            self._by_sentinel = None
+            self._cached = None
         os.write(self._wake_w, b"w")
 
     def deaths(self) -> list[Death]:
-        """The deaths seen since the last call, looking at the sentinels now as well (the caller's loop
-        need not wait for this thread to be scheduled: a select of a few descriptors, microseconds)."""
-        watched = self._watched()
+        """The deaths seen since the last call, looking at the sentinels now as well: the caller's loop
+        need not wait for this thread to be scheduled (a poll of a few descriptors, microseconds)."""
+        watched, poller = self._watched()
         if watched:
-            ready, _, _ = select.select(list(watched), [], [], 0)
-            self._take(ready, watched, time.monotonic())
+            ready = [fd for fd, _ in poller.poll(0)]  # poll: no FD_SETSIZE limit, as select has
+            if ready:
+                self._take(ready, watched, time.monotonic(), join_s=LOOP_JOIN_S)
         out = []
         while True:
             try:
@@ -138,22 +141,30 @@ class Supervisor:
             except queue.Empty:
                 return out
 
-    def _watched(self) -> dict:
-        """Sentinel -> (name, process, crash path), made anew only after a change (the loop asks each cycle)."""
+    def _watched(self) -> tuple[dict, select.poll]:
+        """Sentinel -> (name, process, crash path), and a poll object on them; made anew only after a change
+        (the loop asks every cycle), or every time while a watched process has not started (no sentinel)."""
         with self._lock:
-            if self._by_sentinel is None:
-                self._by_sentinel = {p.sentinel: (n, p, c) for n, (p, c) in self._procs.items() if p.pid is not None}
-            return self._by_sentinel
+            if self._cached is not None:
+                return self._cached
+            by_sentinel = {p.sentinel: (n, p, c) for n, (p, c) in self._procs.items() if p.pid is not None}
+            poller = select.poll()
+            for fd in by_sentinel:
+                poller.register(fd, select.POLLIN)
+            if len(by_sentinel) == len(self._procs):
+                self._cached = by_sentinel, poller
+            return by_sentinel, poller
 
-    def _take(self, ready, by_sentinel: dict, now: float) -> None:
+    def _take(self, ready, by_sentinel: dict, now: float, join_s: float) -> None:
         for r in ready:
             name, proc, crash = by_sentinel[r]
             with self._lock:
                 if self._procs.get(name, (None,))[0] is not proc:
                     continue  # unwatched meanwhile (stopped on purpose), or taken by the other caller
                 del self._procs[name]
-                self._by_sentinel = None
-            proc.join(timeout=1.0)
+                self._cached = None
+            # Its descriptors are closed: the exit status follows within microseconds, but never wait long.
+            proc.join(timeout=join_s)
             where = None
             if crash:
                 try:
@@ -165,12 +176,12 @@ class Supervisor:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            by_sentinel = self._watched()
+            by_sentinel, _ = self._watched()
             ready = connection.wait([*by_sentinel, self._wake_r], timeout=1.0)
             now = time.monotonic()
             if self._wake_r in ready:
                 os.read(self._wake_r, 4096)
-            self._take([r for r in ready if r != self._wake_r], by_sentinel, now)
+            self._take([r for r in ready if r != self._wake_r], by_sentinel, now, join_s=1.0)
 
     def close(self) -> None:
         self._stop.set()
