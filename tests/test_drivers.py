@@ -250,6 +250,13 @@ def test_error_frames_say_what_the_controller_reported():
     assert canerr.describe(frame(0x20)) == "no acknowledgement" and not canerr.is_bus_off(frame(0x20))
     assert canerr.describe(frame(0x0)) == "unclassified"
     assert canerr.describe(can.Message(arbitration_id=0x04, is_error_frame=True, data=b"")) == "controller: problem"
+    assert canerr.describe(frame(0x04, 0x40)) == "controller: back to error-active"
+    # What counts against max_can_errors: errors of the bus, not a lost arbitration, a restart or a recovery.
+    assert [canerr.counts_as_error(f) for f in (frame(0x02), frame(0x100), frame(0x04, 0x40), frame(0x88),
+                                                frame(0x04, 0x20), frame(0x40), frame(0x0))] == \
+        [False, False, False, True, True, True, True]
+    assert canerr.is_recovery(frame(0x100)) and canerr.is_recovery(frame(0x04, 0x40))
+    assert not canerr.is_recovery(frame(0x04, 0x20))
     # Through the SocketCAN frame layout the mocks speak: the class bits survive as the id.
     assert canerr.is_bus_off(unpack_frame(pack_frame(canerr.error_frame(canerr.BUSOFF)), "x"))
 
@@ -262,6 +269,30 @@ def test_bus_off_is_reported_until_the_controller_is_back(motors):
     # Restarted (its error frame, then replies again): no longer off.
     assert _wait(lambda: (m.write(_command(0.0)), m.read()[0].ok)[1], timeout=3.0)
     assert not m.bus_off
+
+
+def test_a_reply_read_with_the_bus_off_frame_does_not_clear_it():
+    # Frames already queued when the controller went off the bus come in the same read: only a later
+    # reply, or the controller's restart, says it is back.
+    channel = "test-bus-off-order"
+    m = CanMotors(JOINTS, interface="virtual", channel=channel)
+    node = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    j = JOINTS[0]
+    reply = can.Message(arbitration_id=0, is_extended_id=False, data=encode_reply(j.motor_id, 0.0, 0.0, 0.0, 30, 0,
+                                                                                  j.ranges))
+    try:
+        m.configure()
+        m.activate()
+        node.send(canerr.error_frame(canerr.BUSOFF))
+        node.send(reply)
+        assert _wait(lambda: m.read() and m.bus_off, 1.0)
+        status, _ = m.read()
+        assert m.bus_off and "CAN bus-off" in status.message
+        node.send(reply)  # a reply in a later read: back on the bus
+        assert _wait(lambda: (m.read(), not m.bus_off)[1], 1.0)
+    finally:
+        m.close()
+        node.shutdown()
 
 
 def test_a_failed_write_ends_the_can_log_and_says_why(tmp_path):

@@ -268,6 +268,52 @@ def test_a_camera_silent_while_standing_is_published_and_the_climb_waits_for_it(
     _check_bus_is_safe(log, cfg)
 
 
+def test_can_errors_are_counted_each_over_a_second(tmp_path):
+    cfg, _ = _config(tmp_path)
+    assert cfg["safety"]["max_can_errors"] == 5
+    svc = ExoService(cfg)
+    svc._can_error(0.0, 3, "x")
+    svc._can_error(0.5, 1, "x")
+    svc._can_error(1.6, 1, "x")  # those at 0.0 and 0.5 are over a second old: one within the second
+    assert not svc.faults
+    svc._can_error(1.7, 4, "CAN error frames: 4 (bus error)")  # every frame counts, not every call
+    (fault,) = svc.faults
+    assert fault["kind"] == "can" and fault["held"] and fault["message"].startswith("5 CAN errors within 1 s")
+
+
+def test_the_camera_silence_by_mode(tmp_path):
+    from types import SimpleNamespace
+
+    from exo_service.service.run import FIRST_FRAME_S
+    from exo_service.service.statemachine import Mode
+
+    cfg, _ = _config(tmp_path)
+    cfg["safety"]["camera_timeout_s"] = 0.5
+    svc = ExoService(cfg)
+    svc._frames_awaited_since = 0.0
+    svc._check_camera(FIRST_FRAME_S - 1)
+    assert not svc.faults
+    svc._check_camera(FIRST_FRAME_S + 1)  # standing, never a frame: said, not held
+    assert [(f["kind"], f["held"]) for f in svc.faults] == [("camera", False)]
+    assert "no camera frame in the first" in svc.faults[0]["message"]
+    frame = {"kind": "measurement", "t_done": 1.0, "t_frame": 0.9, "compute_ms": 20.0, "seq": 1}
+    svc.perception = SimpleNamespace(poll=lambda: [dict(frame)])
+    svc._take_results(20.0)  # frames come: a later silence is reported again
+    svc.perception = SimpleNamespace(poll=lambda: [])
+    svc._check_camera(20.6)
+    assert len(svc.faults) == 2 and "no camera frame for 600 ms (standing" in svc.faults[1]["message"]
+    svc._restarting = True
+    svc.last_frame_t = 0.0
+    svc._check_camera(30.0)  # no frames while the workers restart
+    assert len(svc.faults) == 2
+    svc._restarting = False
+    svc.perception = SimpleNamespace(poll=lambda: [dict(frame)])
+    svc._take_results(40.0)
+    svc.sm.go(Mode.CONFIRMED, "test")
+    svc._check_camera(40.6)  # a climb is pending: held
+    assert svc.faults[-1]["held"] and svc.sm.mode is Mode.HOLD
+
+
 def test_a_warning_does_not_hide_a_hold_of_its_kind(tmp_path):
     from exo_service.service.statemachine import Mode
 

@@ -130,12 +130,14 @@ class MockImuWriter:
 
     def unplug(self) -> None:
         """Close both ends of the pty: the reader sees the device vanish, and so does its path."""
-        for fd in (self._master, self._slave):
+        fds, (self._master, self._slave) = (self._master, self._slave), (-1, -1)  # the writer stops first
+        for fd in fds:
+            if fd < 0:
+                continue
             try:
                 os.close(fd)
             except OSError:
                 pass
-        self._master = self._slave = -1
         try:
             os.unlink(self.port)
         except OSError:
@@ -143,8 +145,10 @@ class MockImuWriter:
 
     def replug(self) -> None:
         """Plugged in again (after :meth:`unplug`): a new pty at the same path, frames from now on."""
+        if self._master >= 0:
+            self.unplug()  # plugged in without having been pulled out: as out and in again
         if self._thread is not None:
-            self._thread.join(timeout=1.0)  # it ended at the unplug
+            self._thread.join(timeout=1.0)  # it ends at the unplug
         self.unplug_at_s = -1.0
         self._plug()
         self._thread = threading.Thread(target=self._run, name="mock-imu", daemon=True)

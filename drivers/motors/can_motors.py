@@ -149,7 +149,9 @@ class CanMotors(Component):
             raise DriverError(f"motors: reply id {reply_id} is also a motor's id")
         self.reply_id = reply_id
         self.error_frames = 0  # error frames received, all told
+        self.bus_errors = 0  # those reporting an error of the bus (not a lost arbitration or a recovery)
         self.bus_off = False  # our controller reported bus-off and has not been heard to restart since
+        self._reads = self._bus_off_read = 0  # read() calls, and the one that saw the last bus-off
         self.reply_timeout_s = reply_timeout_s
         self.log_path = log_path
         self.states = {j.name: JointState() for j in joints}
@@ -242,6 +244,7 @@ class CanMotors(Component):
         """Drain the replies; the status names missing replies, error codes and bad frames."""
         self.require(State.ACTIVE, State.INACTIVE)
         problems, errors = [], []
+        self._reads += 1
         while True:
             try:
                 msg = self.bus.recv(timeout=0.0)
@@ -259,10 +262,12 @@ class CanMotors(Component):
                 what = canerr.describe(msg)
                 self.health.count("error_frame", f"motors: CAN error frame: {what}")
                 if canerr.is_bus_off(msg):
-                    self.bus_off = True
-                elif msg.arbitration_id & canerr.RESTARTED:
+                    self.bus_off, self._bus_off_read = True, self._reads
+                elif canerr.is_recovery(msg):
                     self.bus_off = False
-                errors.append(what)
+                if canerr.counts_as_error(msg):
+                    self.bus_errors += 1
+                    errors.append(what)
                 continue
             if not self._is_reply(msg):
                 if msg.arbitration_id == self.reply_id and not msg.is_extended_id:
@@ -279,7 +284,8 @@ class CanMotors(Component):
             self.states[j.name] = JointState(j.to_joint(reply.position), j.to_joint_velocity(reply.velocity),
                                              j.to_joint_torque(reply.torque), reply.temperature_c,
                                              reply.error_code, time.monotonic())
-            self.bus_off = False  # a reply came over the bus: the controller is on it again
+            if self._reads > self._bus_off_read:
+                self.bus_off = False  # a reply in a later read than the bus-off: the controller is on again
             self.health.ok()
         if errors:
             kinds = list(dict.fromkeys(errors))

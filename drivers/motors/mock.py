@@ -90,8 +90,8 @@ class MockMotorBus:
         self.bus.send(canerr.error_frame(classes))
 
     def bus_off(self, seconds: float) -> None:
+        self._off_until = time.monotonic() + seconds  # first: no reply may follow the bus-off frame
         self.bus.send(canerr.error_frame(canerr.BUSOFF))
-        self._off_until = time.monotonic() + seconds
 
     def _run(self) -> None:
         last = time.monotonic()

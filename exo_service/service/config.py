@@ -142,6 +142,8 @@ def validate_config(raw: dict[str, Any], src: str) -> dict[str, Any]:
         raise ConfigError("service.rt_priority", f"must be a SCHED_FIFO priority, 1..99, got {s['rt_priority']}", src)
     if not 0 <= s["perception_nice"] <= 19:
         raise ConfigError("service.perception_nice", f"must be 0..19, got {s['perception_nice']}", src)
+    if not 1 <= cfg["safety"]["max_can_errors"] <= 1000:  # run.MAX_CAN_ERRORS: its window's length
+        raise ConfigError("safety.max_can_errors", f"must be 1..1000, got {cfg['safety']['max_can_errors']}", src)
     if not 50 <= s["rate_hz"] <= 2000:
         raise ConfigError("service.rate_hz", f"must be 50..2000, got {s['rate_hz']}", src)
     for key in ("hip_limits_deg", "knee_limits_deg"):

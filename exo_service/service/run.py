@@ -34,10 +34,14 @@ log = logging.getLogger("exo.service")
 HOLD_BEFORE_EXIT_S = 3.0
 # With commands on (telemetry.commands), this long: an operator may send "resume" once the fault has cleared.
 HOLD_AWAITING_RESUME_S = 60.0
-# CAN errors are counted over this long against safety.max_can_errors.
+# CAN errors are counted over this long against safety.max_can_errors (at most MAX_CAN_ERRORS).
 CAN_ERROR_WINDOW_S = 1.0
+MAX_CAN_ERRORS = 1000
 # A lost IMU is reopened this often.
 IMU_RECONNECT_EVERY_S = 1.0
+# Perception's first frame is expected within this long of the loop's start (or of a restart); its warm-up
+# and the camera's start take a few seconds.
+FIRST_FRAME_S = 15.0
 
 
 @dataclass
@@ -83,8 +87,8 @@ class ExoService:
         self.setpoint = np.zeros(4)
         self.can_errors = 0  # all told, in the summary
         self.imu_reconnects = 0
-        self._can_error_times: deque[float] = deque(maxlen=1000)
-        self._error_frames_seen = 0
+        self._can_error_times: deque[float] = deque(maxlen=MAX_CAN_ERRORS)
+        self._bus_errors_seen = 0
         self.step_plans: dict = {}
         self.current = None
         # Step 1's plan and the confirmation, each with when the loop got it: they come from two processes,
@@ -110,6 +114,7 @@ class ExoService:
         self._crash_dir = None
         self._restarts = 0
         self._restarting = False
+        self._frames_awaited_since = time.monotonic()  # the loop's start, then each restart's end
         self._restarter: threading.Thread | None = None
         self._fresh_perception: PerceptionProcess | None = None
         self._retired: list[PerceptionProcess] = []
@@ -299,6 +304,7 @@ class ExoService:
         self._ping_every = max(1, int((self.notifier.watchdog_interval_s() or 0.5) * rate))
         t_start = time.monotonic()
         self._motor_ok_since = t_start
+        self._frames_awaited_since = t_start
         loop.start()
         try:
             while not self._stop.is_set():
@@ -365,8 +371,8 @@ class ExoService:
                 # No command reaches a motor: each holds its last one. Nothing to wait for.
                 self._motor_bad_at = now
                 self._fault("can", f"motors: {msg}")
-            new = self.motors.error_frames - self._error_frames_seen + ("receive failed" in msg)
-            self._error_frames_seen = self.motors.error_frames
+            new = self.motors.bus_errors - self._bus_errors_seen + ("receive failed" in msg)
+            self._bus_errors_seen = self.motors.bus_errors
             self._can_error(now, new, msg)
             if now - self._motor_ok_since > safety_cfg["motor_timeout_s"]:
                 self._motor_bad_at = now
@@ -394,6 +400,7 @@ class ExoService:
         if self._fresh_perception is not None:  # a restart done by the restarter thread
             self.perception, self._fresh_perception = self._fresh_perception, None
             self.perception.pitch.value = self._imu_pitch
+            self._frames_awaited_since = now
         for death in self.supervisor.deaths():
             self.worker_deaths.append({"worker": death.worker, "pid": death.pid, "exitcode": death.exitcode,
                                        "cause": death.cause, "where": death.where, "mode": self.sm.mode.value,
@@ -412,7 +419,7 @@ class ExoService:
 
     def _take_results(self, now: float) -> None:
         """The perception worker's measurements and faults, and the planner's plans."""
-        s, safety_cfg = self.cfg["service"], self.cfg["safety"]
+        s = self.cfg["service"]
         for res in self.perception.poll():
             if res["kind"] == "plan":
                 plan = StepPlan(res)
@@ -434,7 +441,11 @@ class ExoService:
                     # Standing, nothing to hold for; no staircase is confirmed without its frames.
                     self._fault(kind, f"{res['message']} (standing: no climb until frames return)", hold=False)
                 continue
+            if self._restarting or self._fresh_perception is not None:
+                continue  # the old worker's last frames: the new one's silence is timed from its first
             self.last_frame_t = now
+            if self._active_faults.get("camera") is False:
+                del self._active_faults["camera"]  # frames are back: a later silence is reported again
             self.perception_latency_ms.append((res["t_done"] - res["t_frame"]) * 1e3)
             self.perception_compute_ms.append(res["compute_ms"])
             self.frames_measured += 1
@@ -457,13 +468,24 @@ class ExoService:
                 self.sm.go(Mode.CLIMBING, "auto" if s["step_trigger"] == "auto" else "command")
                 self.current, self.plan_t0 = self.step_plans[1], now
                 self.perception.want_step.value = 2
-        if self.last_frame_t is not None and now - self.last_frame_t > safety_cfg["camera_timeout_s"]:
+        self._check_camera(now)
+
+    def _check_camera(self, now: float) -> None:
+        """The camera's silence: a hold while stairs are confirmed or climbing; standing, a fault without a
+        hold (no staircase is confirmed without frames), and so is no first frame in FIRST_FRAME_S."""
+        if self._restarting or self._fresh_perception is not None:
+            return  # no frames while the workers restart
+        standing = " (standing: no climb until frames return)"
+        if self.last_frame_t is None:
+            if self.sm.mode is Mode.STANDING and now - self._frames_awaited_since > FIRST_FRAME_S:
+                self._fault("camera", f"no camera frame in the first {FIRST_FRAME_S:.0f} s{standing}", hold=False)
+            return
+        if now - self.last_frame_t > self.cfg["safety"]["camera_timeout_s"]:
             silent = f"no camera frame for {(now - self.last_frame_t) * 1e3:.0f} ms"
             if self.sm.mode in (Mode.CLIMBING, Mode.CONFIRMED):
                 self._fault("camera", silent)
             elif self.sm.mode is Mode.STANDING:
-                # Nothing to hold for, but the operator must know: no staircase is confirmed meanwhile.
-                self._fault("camera", f"{silent} (standing: no climb until frames return)", hold=False)
+                self._fault("camera", silent + standing, hold=False)
 
     def _update(self, now: float):
         """The wanted setpoint (rad, JOINTS order) as the state machine has it; a hold's resume begins here."""
