@@ -109,8 +109,9 @@ FAULTS = {
     "IMU unplugged and replugged": ({}, lambda svc: (svc.rig.call("imu", "unplug"), time.sleep(1.0),
                                                     svc.rig.call("imu", "replug")), ("imu",)),
     "a motor silent": ({}, lambda svc: svc.rig.call("motors", "silence", 2), ("motor",)),
-    # Late, but within the motors' 50 ms timeout: no fault expected.
-    "a motor's replies late (30 ms)": ({}, lambda svc: svc.rig.call("motors", "delay", 2, 0.03), ()),
+    # Late, but within the motors' 50 ms timeout with room for the host's pauses: no fault expected (the
+    # driver reports the joint missing for about the delay, plus its 5 ms reply timeout).
+    "a motor's replies late (20 ms)": ({}, lambda svc: svc.rig.call("motors", "delay", 2, 0.02), ()),
     "a motor error code": ({}, lambda svc: svc.rig.call("motors", "fail", 3, 1), ("motor",)),
     "CAN error frames": ({}, lambda svc: [svc.rig.call("motors", "bus_error") for _ in range(10)], ("can",)),
     "CAN bus-off (1 s)": ({}, lambda svc: svc.rig.call("motors", "bus_off", 1.0), ("can",)),
@@ -165,11 +166,17 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
     if action == "disk-full":
         try:
             disk = SmallDisk(tmp)
-        except RuntimeError as exc:
+        except (RuntimeError, OSError) as exc:  # OSError: no mount command
             return {"fault": fault, "moment": moment, "outcome": f"not run: {exc}"}
-        can_log = disk.path / "can.log"
-    else:
-        can_log = tmp / "can.log"
+    try:
+        return _run_case(fault, moment, cfg, port, action, kinds, disk, tmp)
+    finally:
+        if disk is not None:
+            disk.close()
+
+
+def _run_case(fault, moment, cfg, port, action, kinds, disk, tmp: Path) -> dict:
+    can_log = (disk.path if disk is not None else tmp) / "can.log"
     svc = ExoService(cfg, can_log=str(can_log))
     seen: list = []
     info: dict = {}
@@ -215,32 +222,34 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
         svc.stop()
         if session is not None:
             session.close()
-        if disk is not None:  # the log as far as the disk took it, read before the disk goes
-            row_bus = _bus_violations(can_log, cfg)
-            disk.close()
-    faults = summary["faults"]
+    # A fault injected now (not set in the config) is timed, and judged, from the injection on.
+    injected_now = action is not None and "t" in info
+    all_faults = summary["faults"]
+    faults = [f for f in all_faults if not injected_now or f["t_mono"] >= info["t"]]
+    deaths = [d for d in summary.get("worker_deaths", []) if not injected_now or d["t_mono"] >= info["t"]]
     held = [f for f in faults if f["held"]]
     outcome = summary["state"]
     if outcome == "finished" and faults:
         outcome = "recovered, finished"
     row = {"fault": fault, "moment": moment, "outcome": outcome, "steps": summary["steps_climbed"],
            "fault_published": next((m for s in seen for m in s.get("faults", [])), None),
-           "faults": [f["message"] for f in faults], "kinds": [f["kind"] for f in faults],
+           "faults": [f["message"] for f in all_faults], "kinds": [f["kind"] for f in all_faults],
            # Faults timed by the camera's or the IMU's own clock (config) have no injection instant here.
            "to_hold_ms": (held[0]["t_mono"] - info["t"]) * 1e3 if held and "t" in info and action is not None
            else None,
            # When the supervisor saw a worker's death (its sentinel), from the injection.
-           "to_seen_ms": (summary["worker_deaths"][0]["t_mono"] - info["t"]) * 1e3
-           if summary.get("worker_deaths") and "t" in info else None,
+           "to_seen_ms": (deaths[0]["t_mono"] - info["t"]) * 1e3 if deaths and "t" in info else None,
            # The first fault of a kind that names it, held or not (the CAN log's is not held).
            "to_fault_ms": next(((f["t_mono"] - info["t"]) * 1e3 for f in faults if f["kind"] in kinds),
                                None) if "t" in info and action is not None else None,
            "injected_in": info.get("mode"), "missed_moment": info.get("missed_moment"), "error": info.get("error"),
            "restarts": summary["worker_restarts"], "imu_reconnects": summary["imu_reconnects"],
-           # The first fault names the cause injected; where none is expected, none was raised.
-           "true_cause": bool(faults) and faults[0]["kind"] in kinds if kinds else not faults}
-    # With the disk full, the commands up to the moment it filled (the log has no more).
-    row.update(row_bus if disk is not None else _bus_violations(can_log, cfg))
+           # The first fault names the cause injected; where none is expected, none was raised (None: a fault
+           # injected at run time whose moment never came, so nothing was injected).
+           "true_cause": None if "t" not in info and action is not None else
+           (bool(faults) and faults[0]["kind"] in kinds if kinds else not all_faults)}
+    # With the disk full, the commands up to the moment it filled (the log has no more); none without a log.
+    row.update(_bus_violations(can_log, cfg) if can_log.exists() else {"outside_limits": None, "over_speed": None})
     return row
 
 
@@ -337,7 +346,7 @@ def main(argv=None) -> int:
         rows = matrix(args)
         Path(args.out).write_text(json.dumps(rows, indent=1, default=float))
         print(table(rows))
-        bad = sum(r.get("outside_limits", 0) + r.get("over_speed", 0) for r in rows)
+        bad = sum((r.get("outside_limits") or 0) + (r.get("over_speed") or 0) for r in rows)
         return 1 if bad else 0
     res = soak(args.minutes)
     Path(args.out).write_text(json.dumps(res, indent=1, default=float))
