@@ -14,7 +14,7 @@ from types import SimpleNamespace
 import pytest
 
 from drivers.factory import make_motors
-from drivers.lifecycle import Status
+from drivers.lifecycle import State, Status
 from exo_service.service.config import load_config
 from exo_service.service.run import ExoService
 
@@ -22,6 +22,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 class FakeImu:
+    """What the loop uses of drivers.imu.serial_imu.WitMotionImu: read, the pitch, its lifecycle state."""
+
+    state = State.ACTIVE
+
     def __init__(self, fault_at):
         self.fault_at = fault_at
         self.sample = SimpleNamespace(t=time.monotonic())
@@ -43,6 +47,10 @@ class FakeImu:
 
 
 class FakeMotors:
+    """What the loop uses of drivers.motors.can_motors.CanMotors: read, write, the bus's state, the log's."""
+
+    bus_off, bus_errors, log_error = False, 0, None
+
     def __init__(self, joints, fault_at, stall_s=0.0):
         self.joints, self.fault_at, self.stall_s = joints, fault_at, stall_s
         self.last_ok = None
@@ -63,6 +71,9 @@ class FakeMotors:
 
     def write(self, commands):
         return Status(True)
+
+    def log_summary(self):
+        return None
 
     def close(self):
         pass
