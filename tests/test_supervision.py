@@ -256,3 +256,57 @@ def test_a_process_watched_before_it_started_is_seen_when_it_ends():
     finally:
         sup.close()
         os.close(r)
+
+
+def _stat_line(state="S", flags=0x400100, exit_code=0, comm="exo-perc (x) y"):
+    # /proc/<pid>/stat: pid (comm) then fields 3..52; state is field 3, flags 9, exit_code 52.
+    rest = [state] + ["0"] * 49
+    rest[6], rest[49] = str(flags), str(exit_code)
+    return f"4242 ({comm}) {' '.join(rest)}\n".encode()
+
+
+@pytest.mark.parametrize("line, status", [
+    (_stat_line(), None),                                 # alive
+    (_stat_line("R", exit_code=9), -9),                   # SIGKILL delivered: the group's code at once
+    (_stat_line("R", flags=0x400104, exit_code=0x8B), -11),  # exiting, SIGSEGV with a core dump bit
+    (_stat_line("R", flags=0x400104, exit_code=1 << 8), 1),   # exiting with status 1
+    (_stat_line("T", exit_code=19), None),                # stopped (SIGSTOP): not dead
+    (b"4242 (short) S 1 2\n", None),                      # too few fields: the sentinel tells
+    (b"not a stat line at all\n" * 4, None),
+])
+def test_the_exit_status_read_from_proc(tmp_path, line, status):
+    from exo_service.service.supervisor import exit_status
+
+    path = tmp_path / "stat"
+    path.write_bytes(line)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        assert exit_status(fd) == status
+    finally:
+        os.close(fd)
+
+
+def test_a_killed_worker_is_seen_before_its_teardown_ends_and_a_stopped_one_is_not_dead():
+    import multiprocessing as mp
+
+    from exo_service.service.supervisor import Supervisor
+
+    ctx = mp.get_context("spawn")
+    proc = ctx.Process(target=time.sleep, args=(60,))
+    proc.start()
+    sup = Supervisor()
+    try:
+        sup.watch("planner", proc)
+        assert wait_for(lambda: sup._stat_fds, 2.0)  # its /proc state opened
+        os.kill(proc.pid, signal.SIGSTOP)
+        time.sleep(0.1)
+        assert sup.deaths() == []
+        os.kill(proc.pid, signal.SIGCONT)
+        os.kill(proc.pid, signal.SIGKILL)
+        deaths = []
+        assert wait_for(lambda: deaths.extend(sup.deaths()) or deaths, 3.0)
+        assert [(d.worker, d.cause) for d in deaths] == [("planner", "killed by SIGKILL")]
+    finally:
+        sup.close()
+        proc.kill()
+        proc.join()

@@ -1,12 +1,13 @@
 """Supervision of the service's worker processes: each death is reported with its cause, at once.
 
-A thread waits on the processes' sentinels (readable the moment a process ends),
-and the loop looks at them on every cycle, so a death reaches the loop within a
-cycle, not after the camera's timeout. The
-cause is the worker's name, its signal or exit code, and the last line of the
-traceback it left: each worker runs under :func:`run_worker`, which writes an
-escaping exception's traceback, and faulthandler's dump on a fatal signal
-(SIGSEGV, SIGABRT, ...), to a file the supervisor reads. SIGKILL leaves none.
+A thread waits on the processes' sentinels (readable once a process has been torn
+down) and reads their /proc state every millisecond (marked exiting well before
+that); the loop looks at the sentinels on every cycle too. A death reaches the
+loop within milliseconds, not after the camera's timeout. The cause is the
+worker's name, its signal or exit code, and the last line of the traceback it
+left: each worker runs under :func:`run_worker`, which writes an escaping
+exception's traceback, and faulthandler's dump on a fatal signal (SIGSEGV,
+SIGABRT, ...), to a file the supervisor reads. SIGKILL leaves none.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from drivers.spawn import name_process
 log = logging.getLogger("exo.service")
 # The loop waits at most this long for a dead worker's exit status (the thread waits up to a second).
 LOOP_JOIN_S = 0.005
+# The thread reads the processes' /proc state this often (about 6 us a process).
+STAT_EVERY_S = 0.001
 
 
 def run_worker(name: str, crash_path: str | None, target, *args) -> None:
@@ -85,6 +88,32 @@ def describe_exit(exitcode: int | None) -> str:
     return f"exited with code {exitcode}"
 
 
+PF_EXITING = 0x4  # linux/sched.h: the task has begun to exit
+
+
+def exit_status(stat_fd: int) -> int | None:
+    """A process's exit code as multiprocessing gives it (-signal, or the status) once the kernel has begun
+    to end it, read from its open /proc/<pid>/stat (state, field 3; flags, field 9; exit_code, field 52,
+    the group's exit code once a fatal signal is delivered); None while it lives, or when its stat cannot
+    be read (the sentinel tells then)."""
+    try:
+        data = os.pread(stat_fd, 4096, 0)
+    except OSError:
+        return None
+    fields = data[data.rfind(b")") + 2:].split()
+    try:
+        state, flags, code = fields[0], int(fields[6]), int(fields[49])
+    except (IndexError, ValueError):
+        return None  # not a stat line (a descriptor reused under a stale map): the sentinel tells
+    # A group exit shows its code at once (a fatal signal delivered); a stopped process shows its stop
+    # signal there too (state T), and is not dead.
+    if not (flags & PF_EXITING or (code and state not in (b"T", b"t"))):
+        return None
+    if code & 0x7F:
+        return -(code & 0x7F)  # killed by a signal
+    return (code >> 8) & 0xFF
+
+
 @dataclass
 class Death:
     worker: str
@@ -105,7 +134,8 @@ class Supervisor:
 
     def __init__(self):
         self._procs: dict[str, tuple] = {}  # name -> (process, crash path)
-        self._cached: tuple[dict, select.poll] | None = None
+        self._cached: tuple[dict, select.poll, dict] | None = None
+        self._stat_fds: dict[str, tuple[int, int]] = {}  # name -> (pid, open /proc/<pid>/stat)
         self._lock = threading.Lock()
         self._events: queue.SimpleQueue[Death] = queue.SimpleQueue()
         self._wake_r, self._wake_w = os.pipe()
@@ -116,6 +146,7 @@ class Supervisor:
     def watch(self, name: str, proc, crash_path: str | None = None) -> None:
         with self._lock:
             self._procs[name] = (proc, crash_path)
+            self._forget(name)  # a new process under an old name
             self._cached = None
         os.write(self._wake_w, b"w")
 
@@ -123,17 +154,21 @@ class Supervisor:
         """Stop watching ``name`` (before stopping it on purpose)."""
         with self._lock:
             self._procs.pop(name, None)
+            self._forget(name)
             self._cached = None
         os.write(self._wake_w, b"w")
 
     def deaths(self) -> list[Death]:
-        """The deaths seen since the last call, looking at the sentinels now as well: the caller's loop
-        need not wait for this thread to be scheduled (a poll of a few descriptors, microseconds)."""
-        watched, poller = self._watched()
+        """The deaths seen since the last call, the sentinels looked at now as well: the caller's loop need not
+        wait for this thread to be scheduled (a poll of a few descriptors, microseconds)."""
+        watched, poller, _ = self._watched()
         if watched:
-            ready = [fd for fd, _ in poller.poll(0)]  # poll: no FD_SETSIZE limit, as select has
+            ready = {fd: None for fd, _ in poller.poll(0)}  # poll: no FD_SETSIZE limit, as select has
             if ready:
                 self._take(ready, watched, time.monotonic(), join_s=LOOP_JOIN_S)
+        return self._drain()
+
+    def _drain(self) -> list[Death]:
         out = []
         while True:
             try:
@@ -141,30 +176,51 @@ class Supervisor:
             except queue.Empty:
                 return out
 
-    def _watched(self) -> tuple[dict, select.poll]:
-        """Sentinel -> (name, process, crash path), and a poll object on them; made anew only after a change
-        (the loop asks every cycle), or every time while a watched process has not started (no sentinel)."""
+    def _watched(self) -> tuple[dict, select.poll, dict]:
+        """Sentinel -> (name, process, crash path), a poll object on the sentinels and sentinel -> an open
+        /proc/<pid>/stat; made anew only after a change (the loop asks every cycle), or every time while a
+        watched process has not started (no sentinel yet)."""
         with self._lock:
             if self._cached is not None:
                 return self._cached
             by_sentinel = {p.sentinel: (n, p, c) for n, (p, c) in self._procs.items() if p.pid is not None}
             poller = select.poll()
-            for fd in by_sentinel:
+            stats = {}
+            for fd, (name, proc, _) in by_sentinel.items():
                 poller.register(fd, select.POLLIN)
+                if name not in self._stat_fds:
+                    try:
+                        self._stat_fds[name] = (proc.pid, os.open(f"/proc/{proc.pid}/stat", os.O_RDONLY))
+                    except OSError:
+                        continue  # no procfs, or already gone: the sentinel alone
+                stats[fd] = self._stat_fds[name][1]
+            cached = by_sentinel, poller, stats
             if len(by_sentinel) == len(self._procs):
-                self._cached = by_sentinel, poller
-            return by_sentinel, poller
+                self._cached = cached
+            return cached
 
-    def _take(self, ready, by_sentinel: dict, now: float, join_s: float) -> None:
-        for r in ready:
+    def _forget(self, name: str) -> None:
+        """Close ``name``'s /proc descriptor (under the lock)."""
+        entry = self._stat_fds.pop(name, None)
+        if entry is not None:
+            os.close(entry[1])
+
+    def _take(self, ready: dict, by_sentinel: dict, now: float, join_s: float) -> None:
+        """Report the processes of the ``ready`` sentinels, each with the exit status /proc gave (or None)."""
+        for r, status in ready.items():
             name, proc, crash = by_sentinel[r]
             with self._lock:
                 if self._procs.get(name, (None,))[0] is not proc:
                     continue  # unwatched meanwhile (stopped on purpose), or taken by the other caller
                 del self._procs[name]
+                self._forget(name)
                 self._cached = None
-            # Its descriptors are closed: the exit status follows within microseconds, but never wait long.
-            proc.join(timeout=join_s)
+            if status is None:
+                # Its descriptors are closed: the exit status follows within microseconds, but never wait long.
+                proc.join(timeout=join_s)
+                exitcode = proc.exitcode
+            else:
+                exitcode = status  # still being torn down: whoever stops it reaps it
             where = None
             if crash:
                 try:
@@ -172,18 +228,31 @@ class Supervisor:
                         where = last_traceback_line(f.read())
                 except OSError:
                     pass
-            self._events.put(Death(name, proc.pid, proc.exitcode, describe_exit(proc.exitcode), where, now))
+            self._events.put(Death(name, proc.pid, exitcode, describe_exit(exitcode), where, now))
 
     def _run(self) -> None:
+        # Every STAT_EVERY_S the processes' /proc state as well: the kernel marks a process exiting (a fatal
+        # signal's code shows within microseconds) well before it closes the sentinel, which waits for the
+        # process's teardown (10-30 ms on a busy CPU).
         while not self._stop.is_set():
-            by_sentinel, _ = self._watched()
-            ready = connection.wait([*by_sentinel, self._wake_r], timeout=1.0)
+            by_sentinel, _, stats = self._watched()
+            ready = connection.wait([*by_sentinel, self._wake_r], timeout=STAT_EVERY_S if stats else 1.0)
             now = time.monotonic()
             if self._wake_r in ready:
                 os.read(self._wake_r, 4096)
-            self._take([r for r in ready if r != self._wake_r], by_sentinel, now, join_s=1.0)
+            found = {r: None for r in ready if r != self._wake_r}
+            for sentinel, stat_fd in stats.items():
+                if sentinel not in found:
+                    status = exit_status(stat_fd)
+                    if status is not None:
+                        found[sentinel] = status
+            if found:
+                self._take(found, by_sentinel, now, join_s=1.0)
 
     def close(self) -> None:
+        with self._lock:
+            for name in list(self._stat_fds):
+                self._forget(name)
         self._stop.set()
         os.write(self._wake_w, b"w")
         self._thread.join(timeout=2.0)
