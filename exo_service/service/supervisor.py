@@ -135,7 +135,7 @@ class Supervisor:
     def __init__(self):
         self._procs: dict[str, tuple] = {}  # name -> (process, crash path)
         self._cached: tuple[dict, select.poll, dict] | None = None
-        self._stat_fds: dict[str, tuple[int, int]] = {}  # name -> (pid, open /proc/<pid>/stat)
+        self._stat_fds: dict[str, int] = {}  # name -> its open /proc/<pid>/stat
         self._lock = threading.Lock()
         self._events: queue.SimpleQueue[Death] = queue.SimpleQueue()
         self._wake_r, self._wake_w = os.pipe()
@@ -190,10 +190,10 @@ class Supervisor:
                 poller.register(fd, select.POLLIN)
                 if name not in self._stat_fds:
                     try:
-                        self._stat_fds[name] = (proc.pid, os.open(f"/proc/{proc.pid}/stat", os.O_RDONLY))
+                        self._stat_fds[name] = os.open(f"/proc/{proc.pid}/stat", os.O_RDONLY)
                     except OSError:
                         continue  # no procfs, or already gone: the sentinel alone
-                stats[fd] = self._stat_fds[name][1]
+                stats[fd] = self._stat_fds[name]
             cached = by_sentinel, poller, stats
             if len(by_sentinel) == len(self._procs):
                 self._cached = cached
@@ -201,9 +201,9 @@ class Supervisor:
 
     def _forget(self, name: str) -> None:
         """Close ``name``'s /proc descriptor (under the lock)."""
-        entry = self._stat_fds.pop(name, None)
-        if entry is not None:
-            os.close(entry[1])
+        fd = self._stat_fds.pop(name, None)
+        if fd is not None:
+            os.close(fd)
 
     def _take(self, ready: dict, by_sentinel: dict, now: float, join_s: float) -> None:
         """Report the processes of the ``ready`` sentinels, each with the exit status /proc gave (or None)."""
