@@ -174,6 +174,31 @@ def test_every_code_compliant_staircase_is_planned(direction, rise_mm, run_mm):
         if ph.leg != "both":
             assert swing_clearance(ph, ph.leg, plan.spec, p, samples=300)[0] >= p.clearance_margin_m - 1e-6
     assert plan.stance_drift_m() < 0.0005
+    # The pace the issue asks for at the default limits (planned durations, not wall time).
+    assert max(plan.step_durations_s) <= 3.0
+
+
+def test_the_weight_shift_up_turns_the_straight_trailing_leg_about_its_foot():
+    plan = plan_stairs(StairSpec.uniform(0.2, 0.35, 1, 0.22))
+    shift = next(ph for ph in plan.phases if ph.name == "step1-weight-shift")
+    s = np.linspace(0.0, shift.duration, 200)
+    q = shift.joints(s)
+    assert np.all(q[:, 1] == 0.0)                      # the left (trailing) knee, exactly straight
+    hip, feet = shift.cartesian(s, plan.params.leg)
+    assert np.allclose(np.hypot(*(hip - feet["left"]).T), plan.params.L, atol=1e-12)
+    assert np.ptp(q[:, 0]) > 0.2                        # and the leg turns
+
+
+def test_a_straight_leg_has_a_knee_of_exactly_zero():
+    leg = Leg()
+    angles = np.linspace(-0.4, 0.4, 101)
+    # Points a rounding error from the full length: the knee would be the square root of that error.
+    rounding = (1.0 - 1e-16 * (np.arange(101) % 3))[:, None]
+    pts = leg.length * np.stack([np.sin(angles), -np.cos(angles)], axis=1) * rounding
+    q = leg.ik_many(pts)
+    assert np.all(q[:, 1] == 0.0) and np.allclose(q[:, 0], angles, atol=1e-12)
+    assert leg.ik(pts[7]) == (q[7, 0], 0.0)
+    assert leg.ik_many(np.array([[0.0, -0.95]]))[0, 1] > 0.1
 
 
 @pytest.mark.parametrize("direction", ["ascending", "descending"])

@@ -17,6 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# cos(knee) this near 1 is a straight leg (knee below 4.5e-7 rad).
+STRAIGHT_COS = 1e-13
+
 
 class GaitError(ValueError):
     """A stair or a motion that cannot be planned safely; the message says why."""
@@ -53,7 +56,9 @@ class Leg:
         if bad.any():
             self.ik(rel[int(np.argmax(bad))])  # raises, with the scalar version's message
         cos_k = np.clip((r2 - self.l1**2 - self.l2**2) / (2 * self.l1 * self.l2), -1.0, 1.0)
-        knee = np.arccos(cos_k)
+        # A straight leg is straight: the knee near 0 is the square root of the rounding of r, whose
+        # jitter of 1e-8 rad the path's third differences would amplify to hundreds of rad per u^3.
+        knee = np.where(cos_k >= 1.0 - STRAIGHT_COS, 0.0, np.arccos(cos_k))
         hip = np.arctan2(dx, -dz) + np.arctan2(self.l2 * np.sin(knee), self.l1 + self.l2 * np.cos(knee))
         return np.stack([hip, knee], axis=1)
 
@@ -71,7 +76,7 @@ class Leg:
             raise GaitError(f"foot at {r:.3f} m from the hip is out of reach "
                             f"({abs(self.l1 - self.l2):.2f}..{self.length:.2f} m)")
         cos_k = min(1.0, max(-1.0, (r2 - self.l1**2 - self.l2**2) / (2 * self.l1 * self.l2)))
-        knee = math.acos(cos_k)
+        knee = 0.0 if cos_k >= 1.0 - STRAIGHT_COS else math.acos(cos_k)
         # Direction of the foot from the hip, from the downward vertical, plus the thigh's lead over it.
         hip = math.atan2(dx, -dz) + math.atan2(self.l2 * math.sin(knee), self.l1 + self.l2 * math.cos(knee))
         return hip, knee

@@ -18,10 +18,11 @@ Departures from Table III, each forced by safety:
 - A swing whose sole would come nearer than the margin to an edge, or into the
   stairs, is raised and made to start forward later until it clears.
 
-Departure for pace: the hip rises in one go from t3 to t6 while the trailing foot
-swings (past t5's height at t5): the stance knee extends as the trailing knee
-flexes, which then flexes less (2.3 rad of travel instead of 2.9 for 150 x 280 mm,
-the step 0.25 s shorter).
+Departures for pace: from t2 to t3 the hip turns about the trailing foot on the
+straight trailing leg (an inverted pendulum), not along the chord. The hip rises in
+one go from t3 to t6 while the trailing foot swings (past t5's height at t5): the
+stance knee extends as the trailing knee flexes, which then flexes less. Where a leg
+straightens under the hip, it does so with a smooth knee (see :class:`Curve`).
 
 Timing: a step is three motions (the leading foot's swing, the weight's shift, the
 trailing foot's swing), at rest only where a foot lands or the weight has settled;
@@ -329,7 +330,9 @@ class Curve:
     [0, up_end], travels from ``fa`` x to ``fb`` x over [x_start, x_end] and comes down to ``fb``
     over [down_start, 1]: the windows overlap, so it never stops on the way, and every
     coordinate is C2 in sigma. The hip is lowered only where the swing foot could not
-    be reached from it.
+    be reached from it. With a ``pivot``, the hip passes through ``hips`` at ``knots`` in polar
+    coordinates about it (angle and distance blended): a leg straight from the pivot at both
+    ends stays straight and turns about its foot.
     """
 
     knots: tuple
@@ -344,11 +347,14 @@ class Curve:
     x_end: float = 0.7
     down_start: float = 0.65
     reach: float = 1.0
-    knots_z: tuple | None = None   # the hip's height through hips_z at these, if not through hips at knots
+    knots_z: tuple | None = None   # the hip's height through hips_z at these (eased out), if not through hips
     hips_z: np.ndarray | None = None
+    pivot: np.ndarray | None = None
 
     def at(self, sigma) -> tuple[np.ndarray, dict]:
         sigma = np.clip(np.atleast_1d(np.asarray(sigma, float)), 0.0, 1.0)
+        if self.pivot is not None:
+            return self._about_pivot(sigma)
         hip = np.empty((len(sigma), 2))
         for c in (0, 1):
             knots = np.asarray(self.knots if self.knots_z is None or c == 0 else self.knots_z)
@@ -356,6 +362,11 @@ class Curve:
             k = np.clip(np.searchsorted(knots, sigma, side="right") - 1, 0, len(knots) - 2)
             k0, k1 = knots[k], knots[k + 1]
             blend = rest_to_rest((sigma - k0) / np.maximum(k1 - k0, 1e-12))
+            if c == 1 and self.knots_z is not None:
+                # The stance leg straightens under the hip at the end: its length's deficit as (1 - b)^2, its
+                # knee as (1 - u)^3 at rest, where with b itself the knee would go as (1 - u)^1.5, with an
+                # unbounded acceleration the timing must creep through.
+                blend = 1.0 - (1.0 - blend) ** 2
             hip[:, c] = values[k] + blend * (values[k + 1] - values[k])  # exactly values[k] where it stays
         feet = {side: np.broadcast_to(v, hip.shape) for side, v in self.feet.items()}
         if self.leg == "both":
@@ -371,6 +382,17 @@ class Curve:
         feet = dict(feet)
         feet[self.leg] = np.stack([x, z], axis=1)
         return hip, feet
+
+    def _about_pivot(self, sigma: np.ndarray) -> tuple[np.ndarray, dict]:
+        rel = self.hips - self.pivot
+        angle, dist = np.arctan2(rel[:, 0], rel[:, 1]), np.hypot(rel[:, 0], rel[:, 1])
+        knots = np.asarray(self.knots)
+        k = np.clip(np.searchsorted(knots, sigma, side="right") - 1, 0, len(knots) - 2)
+        blend = rest_to_rest((sigma - knots[k]) / np.maximum(knots[k + 1] - knots[k], 1e-12))
+        a = angle[k] + blend * (angle[k + 1] - angle[k])
+        r = dist[k] + blend * (dist[k + 1] - dist[k])
+        hip = self.pivot + r[:, None] * np.stack([np.sin(a), np.cos(a)], axis=1)
+        return hip, {side: np.broadcast_to(v, hip.shape) for side, v in self.feet.items()}
 
     def sigma_at_x(self, x: float) -> float:
         """Where the swing foot is at ``x`` (between fa and fb)."""
@@ -462,7 +484,10 @@ def _step_phases(states: list[_State], ascending: bool, lead: str, spec: StairSp
         sp1 = [0.0, lead_curve.sigma_at_x(x1 - eps), lead_curve.sigma_coming_down_at(z1 + m), 1.0]
         out = _phases_of(m1, [name + "lead-swing", name + "lead-over", name + "lead-place"], [lead] * 3, trail,
                          sp1, ["t0", "t1", "t1'", "t2"], step)
-        m2 = Motion([Curve((0.0, 1.0), np.array([s2.hip, s3.hip]), s2.feet, "both")], p.leg)
+        # The trailing leg, straight at t2 and t3, stays straight and turns about its foot: along the chord
+        # it would bend and straighten again, a knee angle with unbounded acceleration at both ends that
+        # the timing must creep through.
+        m2 = Motion([Curve((0.0, 1.0), np.array([s2.hip, s3.hip]), s2.feet, "both", pivot=s2.feet[trail])], p.leg)
         out += _phases_of(m2, [name + "weight-shift"], ["both"], lead, [0.0, 1.0], ["t2", "t3"], step)
 
         def trail_hips(c):
