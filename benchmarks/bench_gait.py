@@ -31,7 +31,7 @@ from exo_service.gait.planner import GaitParams, lower_bound_s, plan_stairs
 from exo_service.gait.stairs import StairSpec
 from exo_service.gait.timing import topp_grid
 from exo_service.service.config import load_config
-from exo_service.service.planner_worker import _publish_plan, gait_params, plan_step
+from exo_service.service.planner_worker import _publish_plan, _unlink_untaken, gait_params, plan_step
 from exo_service.service.stepplan import StepPlan
 
 REPO = Path(__file__).resolve().parents[1]
@@ -185,9 +185,7 @@ def query(reps: int, n: int, seed: int) -> dict:
 
     out = {"stepplan_query_us": per_call_us(step.query, times), "direct_eval_us": per_call_us(direct, times[: n // 20])}
     step.close()
-    for shm in segments:
-        shm.close()
-        shm.unlink()
+    _unlink_untaken(segments)
     return out
 
 
