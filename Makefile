@@ -40,6 +40,7 @@ test: venv
 	$(PY) -m pytest -q
 
 bench: venv
+	$(PY) -m pip install --quiet -e '.[dev,bench]'
 	$(PY) benchmarks/bench_perception.py
 	$(PY) benchmarks/bench_harsh.py
 	$(PY) benchmarks/bench_cli.py

@@ -5,8 +5,9 @@ three steps, both directions) planned now and by the planner as it was before th
 time-optimal re-timing (``--baseline-rev``, loaded from git into a package of its own
 and run in this process), with a lower bound from the limits alone (each motion's
 slowest joint moving its net distance with a jerk-limited profile, or its total
-travel at the speed limit). Planning: one step as the service plans it
-(``planner_worker.plan_step``), warm, the median of ``--reps``, against the baseline
+travel at the speed limit), and ``ruckig``'s jerk-limited time-optimal motion between each
+motion's end postures as a check on that bound's net part (it follows no path). Planning:
+one step as the service plans it (``planner_worker.plan_step``), warm, the median of ``--reps``, against the baseline
 planning the same step the same way; and the TOPP-RA stage alone against the
 ``toppra`` package on the same grids, when it is installed. Query: ``StepPlan.query``
 on a plan in shared memory, as the control loop reads it, against evaluating the
@@ -37,6 +38,7 @@ from exo_service.service.stepplan import StepPlan
 REPO = Path(__file__).resolve().parents[1]
 RISES_MM = (100, 125, 150, 175, 200)
 RUNS_MM = (240, 270, 300, 350)
+BEFORE_TOPP = "22b57e8"   # the planner with its fixed phase times (12 s a step)
 
 
 def _git(*args: str) -> str:
@@ -72,6 +74,25 @@ def _motions_of_step(plan, step: int):
     return seen
 
 
+def _ruckig_s(m, params) -> float | None:
+    """The jerk-limited time-optimal rest-to-rest motion between ``m``'s end postures by ``ruckig``, all
+    joints together: it follows no path (a straight line in joint space would not clear the nosing),
+    so it is a check on the lower bound's net part, not a planner."""
+    try:
+        from ruckig import InputParameter, Result, Ruckig, Trajectory
+    except ImportError:
+        return None
+    v, a, j = params.limits
+    q = m.path(np.array([0.0, float(m.length)]), 0)[0]
+    inp = InputParameter(4)
+    inp.current_position, inp.target_position = q[0].tolist(), q[1].tolist()
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v] * 4, [a] * 4, [j] * 4
+    traj = Trajectory(4)
+    if Ruckig(4).calculate(inp, traj) not in (Result.Working, Result.Finished):
+        return None
+    return float(traj.duration)
+
+
 def grid(before) -> list[dict]:
     rows = []
     for direction in ("ascending", "descending"):
@@ -80,16 +101,18 @@ def grid(before) -> list[dict]:
                 spec = StairSpec.uniform(rise / 1e3, run / 1e3, 3, 0.22, direction)
                 plan = plan_stairs(spec)
                 v = plan.params.limits[0]
-                bounds, peaks = [], []
+                bounds, peaks, ruck = [], [], []
                 for step in (1, 2, 3):
                     motions = _motions_of_step(plan, step)
                     bounds.append(sum(lower_bound_s(m, plan.params) for m in motions))
+                    r = [_ruckig_s(m, plan.params) for m in motions]
+                    ruck.append(None if None in r else sum(r))
                     longest = max(motions, key=lambda m: m.duration)
                     t = np.linspace(0.0, longest.duration, 2000)
                     peaks.append(float(np.abs(longest.motion(t, 1)[1]).max()) / v)
                 row = {"direction": direction, "rise_mm": rise, "run_mm": run,
                        "step_s": [round(d, 3) for d in plan.step_durations_s], "lower_bound_s": bounds,
-                       "peak_speed_share_longest_motion": peaks}
+                       "peak_speed_share_longest_motion": peaks, "ruckig_rest_to_rest_s": ruck}
                 if before is not None:
                     planner_b, stairs_b = before
                     try:
@@ -126,14 +149,33 @@ def planning(before, reps: int) -> dict:
 
 
 def topp_versus_toppra(reps: int) -> dict | None:
-    """The TOPP-RA stage on each motion's grid (speed and acceleration limits): ours against the package's."""
+    """The TOPP-RA stage on each motion's grid (speed and acceleration limits): ours against the package's,
+    both on the motion's own path and derivatives, the constraints at the grid points (collocation)."""
     try:
         import toppra
         import toppra.algorithm
         import toppra.constraint
+        from toppra.interpolator import AbstractGeometricPath
     except ImportError:
         return None
-    toppra.setup_logging("WARNING")
+
+    class MotionPath(AbstractGeometricPath):
+        def __init__(self, m):
+            self.m = m
+
+        def __call__(self, ss, order=0):
+            out = self.m.path(np.atleast_1d(np.asarray(ss, float)), order)[order]
+            return out if np.ndim(ss) else out[0]
+
+        @property
+        def dof(self):
+            return 4
+
+        @property
+        def path_interval(self):
+            return np.array([0.0, float(self.m.length)])
+
+    toppra.setup_logging("ERROR")
     plan = plan_stairs(StairSpec.uniform(0.15, 0.28, 1, 0.22))
     v, a, _ = plan.params.limits
     ours, theirs, t_ours, t_theirs = [], [], [], []
@@ -147,18 +189,21 @@ def topp_versus_toppra(reps: int) -> dict | None:
         x = topp_grid(dq, ddq, xmax, float(u[1] - u[0]), a)
         rate = np.sqrt(np.maximum(x, 0.0))
         t_ours.append(float(np.sum(2 * np.diff(u) / np.maximum(rate[:-1] + rate[1:], 1e-12))))
-        path = toppra.SplineInterpolator(u, q)
+        collocation = toppra.constraint.DiscretizationType.Collocation
         cons = [toppra.constraint.JointVelocityConstraint(np.tile([-v, v], (4, 1))),
-                toppra.constraint.JointAccelerationConstraint(np.tile([-a, a], (4, 1)))]
+                toppra.constraint.JointAccelerationConstraint(np.tile([-a, a], (4, 1)),
+                                                              discretization_scheme=collocation)]
 
-        def solve(cons=cons, path=path, u=u):
+        def solve(cons=cons, path=MotionPath(m), u=u):
             algo = toppra.algorithm.TOPPRA(cons, path, gridpoints=u, parametrizer="ParametrizeConstAccel")
             return algo.compute_parameterization(0, 0)
 
         theirs.append(_median_ms(solve, reps))
-        sd_sq = solve()[1]
-        rate = np.sqrt(np.maximum(sd_sq, 0.0))
-        t_theirs.append(float(np.sum(2 * np.diff(u) / np.maximum(rate[:-1] + rate[1:], 1e-12))))
+        sd = solve()[1]   # path velocities du/dt (not their squares)
+        if sd is None:
+            t_theirs.append(float("nan"))
+            continue
+        t_theirs.append(float(np.sum(2 * np.diff(u) / np.maximum(sd[:-1] + sd[1:], 1e-12))))
     return {"ours_ms": ours, "toppra_ms": theirs, "ours_duration_s": t_ours, "toppra_duration_s": t_theirs}
 
 
@@ -189,18 +234,21 @@ def query(reps: int, n: int, seed: int) -> dict:
     return out
 
 
+def _fmt(values) -> str:
+    return "-" if None in values else f"{max(values):.2f}"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reps", type=int, default=15, help="repetitions of each timing (median, warm)")
     ap.add_argument("--queries", type=int, default=20000)
     ap.add_argument("--seed", type=int, default=0, help="seed of the query times")
-    ap.add_argument("--baseline-rev", default=None,
-                    help="git revision of the planner before (default: where this branch left main)")
+    ap.add_argument("--baseline-rev", default=BEFORE_TOPP,
+                    help="git revision of the planner before (default: the last before the time-optimal timing)")
     ap.add_argument("--out", default="out/bench_gait.json")
     args = ap.parse_args(argv)
     before, rev = None, args.baseline_rev
     try:
-        rev = rev or _git("merge-base", "HEAD", "main")
         before = load_baseline(rev)
     except (subprocess.CalledProcessError, FileNotFoundError, ImportError) as exc:
         print(f"(no baseline: {exc})", file=sys.stderr)
@@ -221,13 +269,14 @@ def main(argv: list[str] | None = None) -> int:
 
     out.append(f"## Gait: step durations, 3 steps each, both legs (s; before = {rev and rev[:8]})\n")
     out.append("| direction | rise mm | run mm | before | after (max of 3) | lower bound | "
-               "peak speed, longest motion |")
-    out.append("|---|---|---|---|---|---|---|")
+               "ruckig, end to end | peak speed, longest motion |")
+    out.append("|---|---|---|---|---|---|---|---|")
     for r in rows:
         old = (f"{max(r['before_step_s']):.1f}" if "before_step_s" in r else
                "refused" if "before_refused" in r else "-")
         out.append(f"| {r['direction']} | {r['rise_mm']} | {r['run_mm']} | {old} | {max(r['step_s']):.2f} | "
-              f"{max(r['lower_bound_s']):.2f} | {min(r['peak_speed_share_longest_motion']):.0%} |")
+              f"{max(r['lower_bound_s']):.2f} | {_fmt(r['ruckig_rest_to_rest_s'])} | "
+              f"{min(r['peak_speed_share_longest_motion']):.0%} |")
     for d in ("ascending", "descending"):
         after = [max(r["step_s"]) for r in rows if r["direction"] == d]
         old = [max(r["before_step_s"]) for r in rows if r["direction"] == d and "before_step_s" in r]
