@@ -348,3 +348,36 @@ def test_a_landing_spot_out_of_reach_from_standing_is_refused_with_the_distance_
                                         r"at most 395 mm ahead"):
         plan_stairs(StairSpec.uniform(0.12, 0.28, 2, 0.55))
     plan_stairs(StairSpec.uniform(0.12, 0.28, 2, 0.394))
+
+
+def _excess_reference(m, v, a, j, dt):
+    """The limits' excess in numpy, from the motion's own evaluation (what limit_excess fuses)."""
+    t = np.arange(int(round(m.duration / dt)) + 1) * dt
+    qd = m.motion(t, 1)[1]
+    acc = np.abs(np.diff(qd, axis=0)).max(axis=1) / dt
+    jerk = np.abs(np.diff(qd, 2, axis=0)).max(axis=1) / dt**2
+    f = np.abs(qd).max(axis=1) / (0.995 * v)
+    ra = np.sqrt(acc / (0.99 * a))
+    f[1:] = np.maximum(f[1:], ra)
+    f[:-1] = np.maximum(f[:-1], ra)
+    rj = np.cbrt(jerk / (0.98 * j))
+    for k in range(3):
+        f[k:len(rj) + k] = np.maximum(f[k:len(rj) + k], rj)
+    return t, f
+
+
+@pytest.mark.parametrize("direction", ["ascending", "descending"])
+def test_the_fused_limit_check_is_the_motion_evaluated(direction):
+    from exo_service.gait.planner import _excess
+
+    plan = plan_stairs(StairSpec.uniform(0.17, 0.26, 1, 0.22, direction), GaitParams(speed=0.7))
+    v, a, j = plan.params.limits
+    for m in plan.motions:
+        # Each limit in turn the one that binds: as planned, and checked against a lower acceleration or jerk.
+        for stretch, aa, jj in ((1.0, a, j), (1.3, a, j), (1.0, a / 20, j), (1.0, a, j / 50)):
+            m.law.stretch = stretch
+            t, f = _excess(m, v, aa, jj, 1.0 / plan.rate_hz)
+            t_ref, f_ref = _excess_reference(m, v, aa, jj, 1.0 / plan.rate_hz)
+            assert np.array_equal(t, t_ref) and np.allclose(f, f_ref, rtol=1e-9, atol=1e-12)
+            assert f.max() > 0.5
+

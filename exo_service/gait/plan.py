@@ -83,6 +83,11 @@ class Motion:
             self._table = (h, [a[2:-2] for a in (q, d1, d2, d3)])
         return self._table
 
+    def rate_table(self) -> tuple[float, np.ndarray]:
+        """The table's spacing in u and dq/du (N, 4) on it, from u = 0."""
+        h, tab = self._tabulated()
+        return h, tab[1]
+
     def path(self, u, upto: int = 2) -> list[np.ndarray]:
         """[q, dq/du, d2q/du2, d3q/du3][:upto + 1] at ``u`` (n,), each (n, 4), interpolated in the table
         (q by cubic Hermite, its derivatives linearly)."""

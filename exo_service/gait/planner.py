@@ -40,7 +40,7 @@ from .kinematics import GaitError, Leg
 from .plan import GaitPlan, Motion, Phase
 from .quintic import rest_to_rest
 from .stairs import StairSpec
-from .timing import OptimalLaw, lower_over, rest_to_rest_min_time, topp_grid
+from .timing import OptimalLaw, limit_excess, lower_over, rest_to_rest_min_time, topp_grid
 
 
 @dataclass(frozen=True)
@@ -264,21 +264,12 @@ def _whole_samples(law: OptimalLaw, dt: float) -> None:
 
 def _excess(m: Motion, v: float, a: float, j: float, dt: float):
     """The motion's sample times (every ``dt``, its duration a whole number of them) and, at each, how much
-    slower it must go there to keep every limit with a small margin: the speed over its limit, or the square
-    or cube root of the acceleration's or jerk's share. Accelerations and jerks are differences of the
-    sampled rates, as the plan is checked."""
-    t = np.arange(int(round(m.duration / dt)) + 1) * dt
-    qd = m.motion(t, 1)[1]
-    acc = np.abs(np.diff(qd, axis=0)).max(axis=1) / dt
-    jerk = np.abs(np.diff(qd, 2, axis=0)).max(axis=1) / dt**2
-    f = np.abs(qd).max(axis=1) / (0.995 * v)
-    ra = np.sqrt(acc / (0.99 * a))
-    f[1:] = np.maximum(f[1:], ra)
-    f[:-1] = np.maximum(f[:-1], ra)
-    rj = np.cbrt(jerk / (0.98 * j))
-    for k in range(3):
-        f[k:len(rj) + k] = np.maximum(f[k:len(rj) + k], rj)
-    return t, f
+    slower it must go there to keep every limit (see :func:`.timing.limit_excess`)."""
+    n = int(round(m.duration / dt)) + 1
+    h, d1 = m.rate_table()
+    f = np.empty(n)
+    limit_excess(*m.law.arrays(), d1, h, dt, v, a, j, f)
+    return np.arange(n) * dt, f
 
 
 TIGHTEN_ROUNDS = 8

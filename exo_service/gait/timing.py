@@ -107,6 +107,64 @@ def _raw_law(tg, u, ud, udd, integral, t, out):
         out[3, n] = integral[i] + u[i] * s + ud[i] * s * s / 2.0 + a * s * s * s / 6.0 + u[-1] * max(tn - end, 0.0)
 
 
+@njit(cache=True)
+def law_rates(tg, u, ud, udd, integral, window, stretch, t, out):
+    """u and du/dt of the averaged law (see :class:`OptimalLaw`) at times ``t`` into ``out`` (2, n)."""
+    one = np.empty(1)
+    hi = np.empty((4, 1))
+    lo = np.empty((4, 1))
+    for n in range(len(t)):
+        one[0] = t[n] / stretch
+        _raw_law(tg, u, ud, udd, integral, one, hi)
+        one[0] -= window
+        _raw_law(tg, u, ud, udd, integral, one, lo)
+        out[0, n] = (hi[3, 0] - lo[3, 0]) / window
+        out[1, n] = (hi[0, 0] - lo[0, 0]) / window / stretch
+
+
+@njit(cache=True)
+def limit_excess(tg, u, ud, udd, integral, window, stretch, d1, h, dt, v, a, j, f):
+    """How much slower a motion must go at each of its samples ``f`` (n,), every ``dt`` from 0, to keep every
+    limit with a small margin: the speed over its limit, or the square or cube root of the acceleration's
+    or jerk's share (differences of the sampled rates, as the plan is checked).
+
+    The law as :meth:`OptimalLaw.arrays` gives it; ``d1`` (N, J): the path's first derivative tabulated
+    every ``h`` of u from 0, interpolated linearly (as :meth:`.plan.Motion.path`).
+    """
+    n, joints = len(f), d1.shape[1]
+    rates = np.empty((2, n))
+    t = np.arange(n) * dt
+    law_rates(tg, u, ud, udd, integral, window, stretch, t, rates)
+    top, last = (len(d1) - 1) * h, len(d1) - 2
+    qd = np.empty((n, joints))
+    for m in range(n):
+        x = min(max(rates[0, m], 0.0), top) / h
+        i = min(int(x), last)
+        fr = x - i
+        for k in range(joints):
+            qd[m, k] = (d1[i, k] + fr * (d1[i + 1, k] - d1[i, k])) * rates[1, m]
+    vmax, amax, jmax = 0.995 * v, 0.99 * a, 0.98 * j
+    for m in range(n):
+        top_speed = 0.0
+        for k in range(joints):
+            top_speed = max(top_speed, abs(qd[m, k]))
+        f[m] = top_speed / vmax
+    for m in range(n - 1):
+        acc = 0.0
+        for k in range(joints):
+            acc = max(acc, abs(qd[m + 1, k] - qd[m, k]))
+        ra = np.sqrt(acc / dt / amax)
+        f[m] = max(f[m], ra)
+        f[m + 1] = max(f[m + 1], ra)
+    for m in range(n - 2):
+        jerk = 0.0
+        for k in range(joints):
+            jerk = max(jerk, abs((qd[m + 2, k] - qd[m + 1, k]) - (qd[m + 1, k] - qd[m, k])))
+        rj = np.cbrt(jerk / dt**2 / jmax)
+        for o in range(3):
+            f[m + o] = max(f[m + o], rj)
+
+
 class OptimalLaw:
     """The moving average, over ``window`` s, of a TOPP-RA law on the grid ``u`` (N,) with states ``x``.
 
@@ -141,6 +199,10 @@ class OptimalLaw:
     def raw_u(self, t) -> np.ndarray:
         """u of the law before its average, at times ``t`` of the averaged law (unstretched)."""
         return self._raw(np.atleast_1d(np.asarray(t, float)))[0]
+
+    def arrays(self) -> tuple:
+        """The law as :func:`law_rates` takes it."""
+        return self._t, self._u, self._ud, self._udd, self._int, self.window, self.stretch
 
     def __call__(self, t, upto: int = 2) -> list[np.ndarray]:
         """[u, du/dt, d2u/dt2][:upto + 1] at times ``t`` (from the law's start)."""
