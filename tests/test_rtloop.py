@@ -134,3 +134,20 @@ def test_late_starts_under_a_period_are_counted_though_no_slot_is_missed(monkeyp
     st = loop.stats()
     assert st["missed"] == 0 and st["late_starts"] >= 15, st
     assert st["late_fraction"] == pytest.approx(st["late_starts"] / st["cycles"])
+
+
+def test_freed_memory_goes_back_to_the_system():
+    from exo_service.service.rtloop import release_free_memory
+
+    def rss_mb():
+        with open("/proc/self/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024
+
+    # 150 MB in small blocks, the last one kept: the free space below it stays in the process until trimmed.
+    blocks = [bytes(1000) + bytes([i % 256]) for i in range(150_000)]
+    keep = blocks[-1]
+    del blocks
+    held = rss_mb()
+    assert release_free_memory()
+    assert rss_mb() < held - 100, (held, rss_mb())
+    assert keep[-1] == (150_000 - 1) % 256

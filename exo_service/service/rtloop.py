@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import logging
 import os
@@ -23,6 +24,25 @@ def freeze_heap() -> None:
     """
     gc.collect()
     gc.freeze()
+
+
+def release_free_memory() -> bool:
+    """Hand the memory this process has freed back to the system (glibc's ``malloc_trim``); False where the
+    C library has none.
+
+    glibc keeps freed blocks for reuse, and a block still in use near the top of its heap
+    keeps all the free space below it: a process that starts and stops the service again
+    and again (the soak, the tests) would hold what every run freed.
+    """
+    try:
+        libc = ctypes.CDLL(None)
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):
+        return False
+    # One integer in, one out: no pointer crosses.
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    trim(0)
+    return True
 
 
 def make_realtime(priority: int, cpu: int, tid: int = 0, who: str = "loop") -> list[str]:

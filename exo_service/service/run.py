@@ -22,7 +22,15 @@ from . import workqueue
 from .notify import Notifier
 from .perception_worker import PerceptionProcess
 from .resume import StandingMove
-from .rtloop import FixedRate, KeepAwake, freeze_heap, make_realtime, restore_scheduling, thread_scheduling
+from .rtloop import (
+    FixedRate,
+    KeepAwake,
+    freeze_heap,
+    make_realtime,
+    release_free_memory,
+    restore_scheduling,
+    thread_scheduling,
+)
 from .safety import SafetyLayer, SafetyLimits
 from .scene import mock_scene_and_walk
 from .statemachine import Mode, StateMachine
@@ -286,6 +294,8 @@ class ExoService:
         # (at SCHED_FIFO it kept the IMU reader off the CPU for 67 ms). Frozen, what is loaded stays out of
         # collections; with the collector off, the loop never pauses for one.
         freeze_heap()
+        # What earlier runs in this process freed goes back to the system before this one's timed work.
+        release_free_memory()
         gc.disable()
         saved_scheduling = thread_scheduling()
         notes = make_realtime(s["rt_priority"] if s["realtime"] else 0, s["loop_cpu"])
