@@ -342,6 +342,10 @@ class Curve:
     hips_z: np.ndarray | None = None
     pivot: np.ndarray | None = None
 
+    def __post_init__(self):
+        if self.pivot is not None and self.leg != "both":
+            raise GaitError(f"a hip turning about a pivot is for both feet down, not a {self.leg} swing")
+
     def at(self, sigma) -> tuple[np.ndarray, dict]:
         sigma = np.clip(np.atleast_1d(np.asarray(sigma, float)), 0.0, 1.0)
         if self.pivot is not None:
@@ -354,9 +358,9 @@ class Curve:
             k0, k1 = knots[k], knots[k + 1]
             blend = rest_to_rest((sigma - k0) / np.maximum(k1 - k0, 1e-12))
             if c == 1 and self.knots_z is not None:
-                # The stance leg straightens under the hip at the end: its length's deficit as (1 - b)^2, its
-                # knee as (1 - u)^3 at rest, where with b itself the knee would go as (1 - u)^1.5, with an
-                # unbounded acceleration the timing must creep through.
+                # The stance leg straightens under the hip at the end. Blended by 1 - (1 - b)^2, its shortfall
+                # from straight goes as (1 - u)^6 and its knee as (1 - u)^3, at rest; blended by b, the knee
+                # would go as (1 - u)^1.5, with an unbounded acceleration the timing must creep through.
                 blend = 1.0 - (1.0 - blend) ** 2
             hip[:, c] = values[k] + blend * (values[k + 1] - values[k])  # exactly values[k] where it stays
         feet = {side: np.broadcast_to(v, hip.shape) for side, v in self.feet.items()}
