@@ -189,16 +189,53 @@ def test_the_weight_shift_up_turns_the_straight_trailing_leg_about_its_foot():
     assert np.ptp(q[:, 0]) > 0.2                        # and the leg turns
 
 
-def test_a_straight_leg_has_a_knee_of_exactly_zero():
+def test_a_leg_held_straight_has_a_knee_of_exactly_zero():
     leg = Leg()
     angles = np.linspace(-0.4, 0.4, 101)
-    # Points a rounding error from the full length: the knee would be the square root of that error.
+    # Points a rounding error from the full length: through ik_many the knee is the square root of that error.
     rounding = (1.0 - 1e-16 * (np.arange(101) % 3))[:, None]
     pts = leg.length * np.stack([np.sin(angles), -np.cos(angles)], axis=1) * rounding
-    q = leg.ik_many(pts)
+    q = leg.ik_straight(pts)
     assert np.all(q[:, 1] == 0.0) and np.allclose(q[:, 0], angles, atol=1e-12)
-    assert leg.ik(pts[7]) == (q[7, 0], 0.0)
-    assert leg.ik_many(np.array([[0.0, -0.95]]))[0, 1] > 0.1
+    assert np.allclose(leg.ik_many(pts), q, atol=1e-6)
+    with pytest.raises(GaitError, match="straight leg"):
+        leg.ik_straight(np.array([[0.0, -0.95]]))
+
+
+def test_a_pivot_is_for_both_feet_down_and_the_straight_leg_stands_on_it():
+    from exo_service.gait.planner import Curve
+
+    feet = {"left": np.zeros(2), "right": np.array([0.3, 0.1])}
+    hips = np.array([[0.0, 0.96], [0.1, 0.95]])
+    with pytest.raises(ValueError, match="both feet down"):
+        Curve((0.0, 1.0), hips, feet, "right", pivot=feet["left"])
+    with pytest.raises(ValueError, match="foot at the pivot"):
+        Curve((0.0, 1.0), hips, feet, "both", pivot=feet["left"], straight_leg="right")
+
+
+@pytest.mark.parametrize("direction", ["ascending", "descending"])
+def test_the_stance_leg_straightens_at_the_end_of_the_rise_with_a_smooth_knee(direction):
+    plan = plan_stairs(StairSpec.uniform(0.17, 0.28, 1, 0.22, direction))
+    trail = plan.motions[2]                       # the right foot leads: the right leg stands at the end
+    u = 1.0 - np.array([0.02, 0.01, 0.005, 0.002, 0.0005])
+    knee_accel = np.abs(trail.path(u, 2)[2][:, 3])
+    # As (1 - u)^3 its second derivative falls to 0; as (1 - u)^1.5 it would grow without bound.
+    assert knee_accel.max() < 5.0 and knee_accel[-1] < 0.1 and np.all(np.diff(knee_accel) < 0), knee_accel
+
+
+@pytest.mark.parametrize("spec, params", [
+    (StairSpec((0.20405496695077224,), (0.3154387100247878,), 0.2561362972711845, "descending"),
+     GaitParams(speed=0.5, max_joint_jerk_rad_s3=100.0, max_joint_accel_rad_s2=100.0)),
+    (StairSpec((0.12236838683648006, 0.11460501295984202), (0.40637357216645065, 0.3671332278743568),
+               0.24478794846241786), GaitParams(speed=0.7, max_joint_jerk_rad_s3=10.0)),
+])
+def test_low_limits_are_met_by_stretching_where_tightening_falls_short(spec, params):
+    plan = plan_stairs(spec, params)
+    dt = 1.0 / plan.rate_hz
+    v, a, j = params.limits
+    assert np.abs(plan.qd).max() <= v * (1 + 1e-9)
+    assert np.abs(np.diff(plan.qd, axis=0)).max() / dt <= a * (1 + 1e-9)
+    assert np.abs(np.diff(plan.qd, 2, axis=0)).max() / dt**2 <= j * (1 + 1e-9)
 
 
 @pytest.mark.parametrize("direction", ["ascending", "descending"])

@@ -17,9 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# cos(knee) this near 1 is a straight leg (knee below 4.5e-7 rad).
-STRAIGHT_COS = 1e-13
-
 
 class GaitError(ValueError):
     """A stair or a motion that cannot be planned safely; the message says why."""
@@ -56,11 +53,25 @@ class Leg:
         if bad.any():
             self.ik(rel[int(np.argmax(bad))])  # raises, with the scalar version's message
         cos_k = np.clip((r2 - self.l1**2 - self.l2**2) / (2 * self.l1 * self.l2), -1.0, 1.0)
-        # A straight leg is straight: the knee near 0 is the square root of the rounding of r, whose
-        # jitter of 1e-8 rad the path's third differences would amplify to hundreds of rad per u^3.
-        knee = np.where(cos_k >= 1.0 - STRAIGHT_COS, 0.0, np.arccos(cos_k))
+        knee = np.arccos(cos_k)
         hip = np.arctan2(dx, -dz) + np.arctan2(self.l2 * np.sin(knee), self.l1 + self.l2 * np.cos(knee))
         return np.stack([hip, knee], axis=1)
+
+    def ik_straight(self, foot_rel_hip: np.ndarray) -> np.ndarray:
+        """:meth:`ik_many` for a leg held straight, (M, 2) [hip, knee = 0]: the direction of the foot alone.
+
+        Through :meth:`ik_many` a straight leg's knee is the square root of the rounding of
+        its length (about 1e-8 rad of jitter), which a path's third differences amplify to
+        hundreds of rad per u^3. Raises :class:`GaitError` where the foot is not a leg's
+        length from the hip (within 1e-9 m).
+        """
+        rel = np.asarray(foot_rel_hip, float)
+        r = np.hypot(rel[:, 0], rel[:, 1])
+        bad = ~(np.abs(r - self.length) <= 1e-9)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise GaitError(f"a straight leg's foot at {r[k]:.6f} m from the hip, not {self.length:.6f} m")
+        return np.stack([np.arctan2(rel[:, 0], -rel[:, 1]), np.zeros(len(rel))], axis=1)
 
     def ik(self, foot_rel_hip) -> tuple[float, float]:
         """Hip and knee angles (rad) putting the foot at ``foot_rel_hip`` (x, z), knee bent backward.
@@ -76,7 +87,7 @@ class Leg:
             raise GaitError(f"foot at {r:.3f} m from the hip is out of reach "
                             f"({abs(self.l1 - self.l2):.2f}..{self.length:.2f} m)")
         cos_k = min(1.0, max(-1.0, (r2 - self.l1**2 - self.l2**2) / (2 * self.l1 * self.l2)))
-        knee = 0.0 if cos_k >= 1.0 - STRAIGHT_COS else math.acos(cos_k)
+        knee = math.acos(cos_k)
         # Direction of the foot from the hip, from the downward vertical, plus the thigh's lead over it.
         hip = math.atan2(dx, -dz) + math.atan2(self.l2 * math.sin(knee), self.l1 + self.l2 * math.cos(knee))
         return hip, knee

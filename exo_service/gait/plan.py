@@ -66,8 +66,10 @@ class Motion:
         for i in np.unique(k):
             sel = k == i
             hip, feet = self.paths[i].at(u[sel] - i)
+            straight = getattr(self.paths[i], "straight_leg", None)
             for side, cols in _SIDE_JOINTS.items():
-                out[sel, cols] = self.leg.ik_many(feet[side] - hip)
+                ik = self.leg.ik_straight if side == straight else self.leg.ik_many
+                out[sel, cols] = ik(feet[side] - hip)
         return out
 
     def _tabulated(self):

@@ -21,8 +21,8 @@ Departures from Table III, each forced by safety:
 Departures for pace: from t2 to t3 the hip turns about the trailing foot on the
 straight trailing leg (an inverted pendulum), not along the chord. The hip rises in
 one go from t3 to t6 while the trailing foot swings (past t5's height at t5): the
-stance knee extends as the trailing knee flexes, which then flexes less. Where a leg
-straightens under the hip, it does so with a smooth knee (see :class:`Curve`).
+stance knee extends as the trailing knee flexes, which then flexes less, and
+straightens at the end with a smooth knee (see :class:`Curve`).
 
 Timing: a step is three motions (the leading foot's swing, the weight's shift, the
 trailing foot's swing), at rest only where a foot lands or the weight has settled;
@@ -246,9 +246,10 @@ def time_motion(m: Motion, p: GaitParams, per_unit: int = 160) -> None:
         lower_over(scale, lo_i - 1, hi_i + 1, (0.99 / f[bad]) ** 2)
         xmax = np.where(scale < 1.0, np.minimum(xmax, x * scale), xmax)
     # What is left over a limit goes by stretching time (speed by the stretch, acceleration by its
-    # square, jerk by its cube: f is already the speed's share).
-    for _ in range(4):
-        m.law.stretch *= float(f.max())
+    # square, jerk by its cube: f is already the speed's share), with a margin growing each round: the
+    # samples move as the motion stretches, and by f alone a sampled jerk came back over its limit.
+    for k in range(6):
+        m.law.stretch *= float(f.max()) * (1.0 + 0.002 * (k + 1))
         _whole_samples(m.law, dt)
         t, f = _excess(m, v, a, j, dt)
         if f.max() <= 1.0:
@@ -321,9 +322,10 @@ class Curve:
     [0, up_end], travels from ``fa`` x to ``fb`` x over [x_start, x_end] and comes down to ``fb``
     over [down_start, 1]: the windows overlap, so it never stops on the way, and every
     coordinate is C2 in sigma. The hip is lowered only where the swing foot could not
-    be reached from it. With a ``pivot``, the hip passes through ``hips`` at ``knots`` in polar
-    coordinates about it (angle and distance blended): a leg straight from the pivot at both
-    ends stays straight and turns about its foot.
+    be reached from it. With a ``pivot`` (both feet down), the hip passes through ``hips`` at
+    ``knots`` in polar coordinates about it (angle and distance blended): a leg straight from
+    the pivot at both ends stays straight and turns about its foot, and as ``straight_leg``
+    its joints are those of a straight leg (knee 0, not the rounding of its length).
     """
 
     knots: tuple
@@ -342,9 +344,14 @@ class Curve:
     hips_z: np.ndarray | None = None
     pivot: np.ndarray | None = None
 
+    straight_leg: str | None = None
+
     def __post_init__(self):
         if self.pivot is not None and self.leg != "both":
-            raise GaitError(f"a hip turning about a pivot is for both feet down, not a {self.leg} swing")
+            raise ValueError(f"a hip turning about a pivot is for both feet down, not a {self.leg} swing")
+        if self.straight_leg is not None and (self.pivot is None
+                                              or not np.array_equal(self.feet[self.straight_leg], self.pivot)):
+            raise ValueError(f"the straight {self.straight_leg} leg must have its foot at the pivot")
 
     def at(self, sigma) -> tuple[np.ndarray, dict]:
         sigma = np.clip(np.atleast_1d(np.asarray(sigma, float)), 0.0, 1.0)
@@ -482,7 +489,8 @@ def _step_phases(states: list[_State], ascending: bool, lead: str, spec: StairSp
         # The trailing leg, straight at t2 and t3, stays straight and turns about its foot: along the chord
         # it would bend and straighten again, a knee angle with unbounded acceleration at both ends that
         # the timing must creep through.
-        m2 = Motion([Curve((0.0, 1.0), np.array([s2.hip, s3.hip]), s2.feet, "both", pivot=s2.feet[trail])], p.leg)
+        m2 = Motion([Curve((0.0, 1.0), np.array([s2.hip, s3.hip]), s2.feet, "both", pivot=s2.feet[trail],
+                           straight_leg=trail)], p.leg)
         out += _phases_of(m2, [name + "weight-shift"], ["both"], lead, [0.0, 1.0], ["t2", "t3"], step)
 
         def trail_hips(c):

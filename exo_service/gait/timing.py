@@ -147,6 +147,9 @@ def limit_excess(tg, u, ud, udd, integral, window, stretch, d1, h, dt, v, a, j, 
     for m in range(n):
         top_speed = 0.0
         for k in range(joints):
+            if not np.isfinite(qd[m, k]):
+                top_speed = np.inf  # max() would drop a NaN: a rate that is none exceeds every limit
+                break
             top_speed = max(top_speed, abs(qd[m, k]))
         f[m] = top_speed / vmax
     for m in range(n - 1):
