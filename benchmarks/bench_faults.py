@@ -147,6 +147,16 @@ def _bus_violations(log: Path, cfg: dict) -> dict:
     return out
 
 
+def _bus_violations_apart(log: Path, cfg: dict) -> dict:
+    """:func:`_bus_violations` in a process of its own: the soak measures the service's memory, and the decoder's
+    hundred thousand small objects, freed, would leave this process's allocator fragmented."""
+    cfg_path = log.with_name(log.name + ".cfg.json")
+    cfg_path.write_text(json.dumps(cfg, default=str))
+    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "decode", str(log), str(cfg_path)],
+                         capture_output=True, text=True, timeout=600, check=True)
+    return json.loads(out.stdout)
+
+
 def run_case(fault: str, moment: str, tmp: Path) -> dict:
     overrides, action, kinds = FAULTS[fault]
     # Config-timed faults (the camera lives in perception's process), in the camera's stream time: standing at
@@ -309,13 +319,15 @@ def soak(minutes: float, tmp_root: str | None = None) -> dict:
                 summary = svc.run(0.0, 120.0)
             finally:
                 svc.stop()
-            viol = _bus_violations(Path(d) / "can.log", cfg)
-        del svc
-        gc.collect()
+            del svc
+            gc.collect()
+            # The service's memory, before this harness decodes the run's CAN log.
+            rss, fds, threads = _rss_mb(), _fds(), threading.active_count()
+            viol = _bus_violations_apart(Path(d) / "can.log", cfg)
         climbs.append({"direction": direction, "state": summary["state"], "steps": summary["steps_climbed"],
-                       "faults": [f["message"] for f in summary["faults"]], "rss_mb": _rss_mb(), "fds": _fds(),
-                       "threads": threading.active_count(), "outside_limits": viol["outside_limits"],
-                       "over_speed": viol["over_speed"]})
+                       "faults": [f["message"] for f in summary["faults"]], "rss_mb": rss, "fds": fds,
+                       "threads": threads, "outside_limits": viol["outside_limits"],
+                       "over_speed": viol["over_speed"], "commands": viol["commands"]})
         k += 1
     # From the end of the second climb (one each way: imports, first compilations and caches done).
     first, last = climbs[1], climbs[-1]
@@ -333,10 +345,16 @@ def main(argv=None) -> int:
     m.add_argument("--moments", nargs="+", choices=MOMENTS, default=list(MOMENTS))
     m.add_argument("--faults", nargs="*", help="substrings of the fault names to run (default: all)")
     m.add_argument("--out", default="out/bench_faults.json")
+    dec = sub.add_parser("decode", help="count the bus violations of one candump log (JSON on stdout)")
+    dec.add_argument("log")
+    dec.add_argument("config", help="the run's configuration as JSON")
     s = sub.add_parser("soak")
     s.add_argument("--minutes", type=float, default=30.0)
     s.add_argument("--out", default="out/bench_soak.json")
     args = ap.parse_args(argv)
+    if args.cmd == "decode":
+        print(json.dumps(_bus_violations(Path(args.log), json.loads(Path(args.config).read_text()))))
+        return 0
     import exo_service.service.run as service_run
 
     # A hold here ends its run as without commands: nobody will send the resume.

@@ -22,6 +22,6 @@ def test_repeated_climbs_leak_nothing_and_all_finish(tmp_path):
     climbs = res["climbs"]
     assert len(climbs) >= 2 and {c["direction"] for c in climbs} == {"ascending", "descending"}
     assert res["all_finished"], [(c["direction"], c["state"], c["faults"]) for c in climbs]
-    assert all(c["outside_limits"] == 0 and c["over_speed"] == 0 for c in climbs), climbs
+    assert all(c["outside_limits"] == 0 and c["over_speed"] == 0 and c["commands"] > 1000 for c in climbs), climbs
     assert res["rss_growth_mb"] <= 5.0, [c["rss_mb"] for c in climbs]
     assert res["fd_growth"] <= 0 and res["thread_growth"] <= 0, [(c["fds"], c["threads"]) for c in climbs]

@@ -237,6 +237,8 @@ class ExoService:
                 closer()
             except Exception as exc:  # noqa: BLE001 - shutting down: keep going
                 log.warning("shutdown: %s", exc)
+        # What the devices, workers, telemetry and recorder held is freed by now: back to the system with it.
+        release_free_memory()
 
     # -- the loop ---------------------------------------------------------------------------------------
 
@@ -294,8 +296,6 @@ class ExoService:
         # (at SCHED_FIFO it kept the IMU reader off the CPU for 67 ms). Frozen, what is loaded stays out of
         # collections; with the collector off, the loop never pauses for one.
         freeze_heap()
-        # What earlier runs in this process freed goes back to the system before this one's timed work.
-        release_free_memory()
         gc.disable()
         saved_scheduling = thread_scheduling()
         notes = make_realtime(s["rt_priority"] if s["realtime"] else 0, s["loop_cpu"])
