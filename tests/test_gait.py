@@ -418,3 +418,13 @@ def test_the_fused_limit_check_is_the_motion_evaluated(direction):
             assert np.array_equal(t, t_ref) and np.allclose(f, f_ref, rtol=1e-9, atol=1e-12)
             assert f.max() > 0.5
 
+
+
+def test_an_acceleration_limit_beyond_reach_of_the_jerk_limit_costs_no_time():
+    # sqrt(v j) = sqrt(6 x 500) = 54.8 rad/s^2 is as much as a joint can ramp to within 6 rad/s; more allowed
+    # must not lengthen the jerk's window and the motion with it (it made a step 4.6 s at 200 rad/s^2).
+    spec = StairSpec.uniform(0.15, 0.28, 2, 0.35)
+    reach = plan_stairs(spec, GaitParams(max_joint_speed_rad_s=6.0, max_joint_accel_rad_s2=float(np.sqrt(3000.0))))
+    beyond = plan_stairs(spec, GaitParams(max_joint_speed_rad_s=6.0, max_joint_accel_rad_s2=200.0))
+    assert np.allclose(beyond.step_durations_s, reach.step_durations_s, rtol=1e-3)
+    assert max(beyond.step_durations_s) < 3.5

@@ -225,13 +225,17 @@ def time_motion(m: Motion, p: GaitParams, per_unit: int = 160) -> None:
     # Where the path barely moves the joints nothing else bounds the law, whose sudden changes the
     # average would carry to where the joints move fast.
     xmax = np.minimum(bound.min(axis=1), PATH_RATE_MAX**2)
+    # A joint ramping to more than sqrt(v j) of acceleration with at most j of jerk would pass the speed limit
+    # before the ramp is done: the law plans with what can be reached, and its average (the jerk's window)
+    # stays as short as that. The check below holds the motion to the limits themselves.
+    a_law = min(a, float(np.sqrt(v * j)))
     # The path acceleration bound as one more joint: |a / PATH_ACCEL_MAX * d2u/dt2| <= a.
-    extra = np.full((len(u), 1), a / PATH_ACCEL_MAX)
+    extra = np.full((len(u), 1), a_law / PATH_ACCEL_MAX)
     dq_x, ddq_x = np.hstack([dq, extra]), np.hstack([ddq, np.zeros_like(extra)])
-    window = SMOOTHING * a / j
+    window = SMOOTHING * a_law / j
     dt = 1.0 / p.rate_hz
     for _ in range(TIGHTEN_ROUNDS):
-        x = topp_grid(dq_x, ddq_x, xmax, float(u[1] - u[0]), TOPP_ACCEL_SHARE * a)
+        x = topp_grid(dq_x, ddq_x, xmax, float(u[1] - u[0]), TOPP_ACCEL_SHARE * a_law)
         m.law = OptimalLaw(u, x, window)
         _whole_samples(m.law, dt)
         t, f = _excess(m, v, a, j, dt)
