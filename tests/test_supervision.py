@@ -40,10 +40,15 @@ def test_every_process_of_the_service_is_named(tmp_path):
         # Each names itself first thing, once its interpreter is up.
         assert _wait(lambda: all(_comm(pid) == name for name, pid in procs.items()), 30), \
             {name: _comm(pid) for name, pid in procs.items()}
-        # The mock devices ahead of the workers on a shared CPU, where the process may raise its priority.
+        # The mock devices ahead of perception on a shared CPU, where the process may raise its priority, and
+        # the planner level with them once warmed up (the first plan is on the way to the climb).
         if os.geteuid() == 0:
-            nice = {name: os.getpriority(os.PRIO_PROCESS, pid) for name, pid in procs.items()}
-            assert nice["exo-mocks"] == MOCKS_NICE < min(nice["exo-perception"], nice["exo-planner"]), nice
+            def nice():
+                return {name: os.getpriority(os.PRIO_PROCESS, pid) for name, pid in procs.items()}
+            apart = 0 <= cfg["service"]["planner_cpu"] != cfg["service"]["loop_cpu"]
+            assert apart  # as the demo's config places them
+            assert _wait(lambda: nice()["exo-planner"] == MOCKS_NICE, 60), nice()
+            assert nice()["exo-mocks"] == MOCKS_NICE < nice()["exo-perception"], nice()
     finally:
         svc.stop()
     # The main process, as exo-service run names it.

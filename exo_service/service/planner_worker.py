@@ -13,10 +13,12 @@ runs where ``service.planner_cpu`` puts it.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import time
 
 import numpy as np
 
+from drivers.mockrig import MOCKS_NICE
 from drivers.spawn import settle
 
 from .rtloop import freeze_heap, make_realtime
@@ -122,6 +124,15 @@ def _planner(cfg: dict, requests, results: mp.Queue, stop) -> None:
         # of its CPU the mock devices left it (9-28 ms in the bench's service runs, 6 ms alone). Priority 1,
         # the lowest, is above every SCHED_OTHER process and below each of the service's own threads.
         make_realtime(1, s["planner_cpu"], who="planner")
+    elif 0 <= s["planner_cpu"] != s["loop_cpu"]:
+        # Where the process may raise its priority (root, CAP_SYS_NICE): above perception, level with the mock
+        # devices; at nice 0 against perception's 5 it had three quarters of its CPU while perception ran. Only
+        # when pinned apart from the loop, which runs at nice 0 here and must not be outranked; and after the
+        # warm-up, which would take the CPU from the mocks at start-up.
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, MOCKS_NICE)
+        except (PermissionError, AttributeError):
+            pass  # unprivileged: at nice 0, as before
     segments: list = []
     refused = False
     while not stop.is_set():
