@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from exo_service.service.run import ExoService  # noqa: E402
-from tests.test_service import _commands, _config, _send_command, _watch_status  # noqa: E402
+from tests.test_service import MID_CLIMB_PACE, _commands, _config, _send_command, _watch_status  # noqa: E402
 
 MOMENTS = ("standing", "confirmed", "mid-swing")
 
@@ -165,7 +165,8 @@ def run_case(fault: str, moment: str, tmp: Path) -> dict:
     ov = {k: v.format(t=t) for k, v in overrides.items()}
     if moment == "confirmed":
         ov["telemetry"] = "commands = true"
-    cfg, port = _config(tmp, **ov)
+    # At 0.6 of the tests' limits the climb lasts about 9 s, from about 3 s into the stream: 8 s is mid-climb.
+    cfg, port = _config(tmp, [MID_CLIMB_PACE], **ov)
     cfg["safety"]["motor_timeout_s"] = 0.05  # the demo's, not the tests' stall-proof ones
     cfg["safety"]["watchdog_s"] = 0.05
     cfg["safety"]["imu_timeout_s"] = 0.25

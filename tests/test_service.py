@@ -211,8 +211,13 @@ def test_stairs_whose_first_edge_is_out_of_view_are_never_climbed(tmp_path):
                         "first step is not in view" in m["reason"] for m in late), late
 
 
-def _fault_case(tmp_path, overrides, inject, expect):
-    cfg, port = _config(tmp_path, **overrides)
+# For faults timed by the camera's stream: the climb at 0.6 of the limits lasts about 9 s, from about 3 s into
+# the stream (at full pace, under 6 s: a fault timed for mid-climb could come after it).
+MID_CLIMB_PACE = ('speed = 1.0 ', 'speed = 0.6 ')
+
+
+def _fault_case(tmp_path, overrides, inject, expect, replace=()):
+    cfg, port = _config(tmp_path, replace, **overrides)
     summary, log, seen = _run(cfg, tmp_path, None, inject, port)
     assert summary["state"] == "hold", summary
     assert any(expect in f["message"] for f in summary["faults"]), summary["faults"]
@@ -233,13 +238,13 @@ def _when_climbing(svc, action, after_s=1.0):
 
 def test_camera_unplugged_mid_climb(tmp_path):
     # The mock camera lives in the perception process: unplug it by configuration, after confirmation.
-    _fault_case(tmp_path, {"camera": "disconnect_at_s = 5.0"}, None, "camera")
+    _fault_case(tmp_path, {"camera": "disconnect_at_s = 6.0"}, None, "camera", [MID_CLIMB_PACE])
 
 
 def test_a_stalled_camera_mid_climb_holds_on_the_camera_timeout(tmp_path):
     # The camera stops sending frames, connected and silent: only the loop's camera timeout can catch it.
-    # 8 s into the camera's stream the 2-step climb (about 12 s here) has begun and is not over.
-    cfg, port = _config(tmp_path, camera="stall_at_s = 8.0\nstall_s = 60.0")
+    # 7 s into the camera's stream the 2-step climb has begun and is not over.
+    cfg, port = _config(tmp_path, [MID_CLIMB_PACE], camera="stall_at_s = 7.0\nstall_s = 60.0")
     cfg["safety"]["camera_timeout_s"] = 0.5  # the demo's
     summary, log, seen = _run(cfg, tmp_path, None, None, port)
     fault = summary["faults"][0] if summary["faults"] else None
