@@ -153,7 +153,9 @@ def _bus_violations_apart(log: Path, cfg: dict) -> dict:
     cfg_path = log.with_name(log.name + ".cfg.json")
     cfg_path.write_text(json.dumps(cfg, default=str))
     out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "decode", str(log), str(cfg_path)],
-                         capture_output=True, text=True, timeout=600, check=True)
+                         capture_output=True, text=True, timeout=600)
+    if out.returncode != 0:
+        raise RuntimeError(f"decoding {log} failed (exit {out.returncode}): {out.stderr.strip()[-2000:]}")
     return json.loads(out.stdout)
 
 

@@ -45,7 +45,7 @@ def test_every_process_of_the_service_is_named(tmp_path):
         if os.geteuid() == 0:
             def nice():
                 return {name: os.getpriority(os.PRIO_PROCESS, pid) for name, pid in procs.items()}
-            apart = 0 <= cfg["service"]["planner_cpu"] != cfg["service"]["loop_cpu"]
+            apart = cfg["service"]["loop_cpu"] >= 0 and 0 <= cfg["service"]["planner_cpu"] != cfg["service"]["loop_cpu"]
             assert apart  # as the demo's config places them
             assert _wait(lambda: nice()["exo-planner"] == MOCKS_NICE, 60), nice()
             assert nice()["exo-mocks"] == MOCKS_NICE < nice()["exo-perception"], nice()

@@ -124,7 +124,7 @@ def _planner(cfg: dict, requests, results: mp.Queue, stop) -> None:
         # of its CPU the mock devices left it (9-28 ms in the bench's service runs, 6 ms alone). Priority 1,
         # the lowest, is above every SCHED_OTHER process and below each of the service's own threads.
         make_realtime(1, s["planner_cpu"], who="planner")
-    elif 0 <= s["planner_cpu"] != s["loop_cpu"]:
+    elif s["loop_cpu"] >= 0 and 0 <= s["planner_cpu"] != s["loop_cpu"]:
         # Where the process may raise its priority (root, CAP_SYS_NICE): above perception, level with the mock
         # devices; at nice 0 against perception's 5 it had three quarters of its CPU while perception ran. Only
         # when pinned apart from the loop, which runs at nice 0 here and must not be outranked; and after the
