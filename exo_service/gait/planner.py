@@ -317,6 +317,12 @@ def _r2r_inverse(y: float) -> float:
     return 0.5 * (lo + hi)
 
 
+def _knot_blend(knots: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each sigma, the knot interval it is in and the rest-to-rest blend across it (0 to 1)."""
+    k = np.clip(np.searchsorted(knots, sigma, side="right") - 1, 0, len(knots) - 2)
+    return k, rest_to_rest((sigma - knots[k]) / np.maximum(knots[k + 1] - knots[k], 1e-12))
+
+
 @dataclass(frozen=True)
 class Curve:
     """Hip and feet along one motion, sigma in [0, 1] (the motion's path parameter u).
@@ -365,9 +371,7 @@ class Curve:
         for c in (0, 1):
             knots = np.asarray(self.knots if self.knots_z is None or c == 0 else self.knots_z)
             values = self.hips[:, c] if self.knots_z is None or c == 0 else self.hips_z
-            k = np.clip(np.searchsorted(knots, sigma, side="right") - 1, 0, len(knots) - 2)
-            k0, k1 = knots[k], knots[k + 1]
-            blend = rest_to_rest((sigma - k0) / np.maximum(k1 - k0, 1e-12))
+            k, blend = _knot_blend(knots, sigma)
             if c == 1 and self.knots_z is not None:
                 # The stance leg straightens under the hip at the end. Blended by 1 - (1 - b)^2, its shortfall
                 # from straight goes as (1 - u)^6 and its knee as (1 - u)^3, at rest; blended by b, the knee
@@ -392,9 +396,7 @@ class Curve:
     def _about_pivot(self, sigma: np.ndarray) -> tuple[np.ndarray, dict]:
         rel = self.hips - self.pivot
         angle, dist = np.arctan2(rel[:, 0], rel[:, 1]), np.hypot(rel[:, 0], rel[:, 1])
-        knots = np.asarray(self.knots)
-        k = np.clip(np.searchsorted(knots, sigma, side="right") - 1, 0, len(knots) - 2)
-        blend = rest_to_rest((sigma - knots[k]) / np.maximum(knots[k + 1] - knots[k], 1e-12))
+        k, blend = _knot_blend(np.asarray(self.knots), sigma)
         a = angle[k] + blend * (angle[k + 1] - angle[k])
         r = dist[k] + blend * (dist[k + 1] - dist[k])
         hip = self.pivot + r[:, None] * np.stack([np.sin(a), np.cos(a)], axis=1)

@@ -108,18 +108,17 @@ def _raw_law(tg, u, ud, udd, integral, t, out):
 
 
 @njit(cache=True)
-def law_rates(tg, u, ud, udd, integral, window, stretch, t, out):
-    """u and du/dt of the averaged law (see :class:`OptimalLaw`) at times ``t`` into ``out`` (2, n)."""
-    one = np.empty(1)
-    hi = np.empty((4, 1))
-    lo = np.empty((4, 1))
+def averaged_law(tg, u, ud, udd, integral, window, stretch, t, out):
+    """u, du/dt and d2u/dt2 of the averaged law (see :class:`OptimalLaw`) at times ``t`` into ``out`` (3, n)."""
+    ts = t / stretch
+    hi = np.empty((4, len(t)))
+    lo = np.empty((4, len(t)))
+    _raw_law(tg, u, ud, udd, integral, ts, hi)
+    _raw_law(tg, u, ud, udd, integral, ts - window, lo)
     for n in range(len(t)):
-        one[0] = t[n] / stretch
-        _raw_law(tg, u, ud, udd, integral, one, hi)
-        one[0] -= window
-        _raw_law(tg, u, ud, udd, integral, one, lo)
-        out[0, n] = (hi[3, 0] - lo[3, 0]) / window
-        out[1, n] = (hi[0, 0] - lo[0, 0]) / window / stretch
+        out[0, n] = (hi[3, n] - lo[3, n]) / window
+        out[1, n] = (hi[0, n] - lo[0, n]) / window / stretch
+        out[2, n] = (hi[1, n] - lo[1, n]) / window / stretch**2
 
 
 @njit(cache=True)
@@ -132,9 +131,8 @@ def limit_excess(tg, u, ud, udd, integral, window, stretch, d1, h, dt, v, a, j, 
     every ``h`` of u from 0, interpolated linearly (as :meth:`.plan.Motion.path`).
     """
     n, joints = len(f), d1.shape[1]
-    rates = np.empty((2, n))
-    t = np.arange(n) * dt
-    law_rates(tg, u, ud, udd, integral, window, stretch, t, rates)
+    rates = np.empty((3, n))
+    averaged_law(tg, u, ud, udd, integral, window, stretch, np.arange(n) * dt, rates)
     top, last = (len(d1) - 1) * h, len(d1) - 2
     qd = np.empty((n, joints))
     for m in range(n):
@@ -204,17 +202,15 @@ class OptimalLaw:
         return self._raw(np.atleast_1d(np.asarray(t, float)))[0]
 
     def arrays(self) -> tuple:
-        """The law as :func:`law_rates` takes it."""
+        """The law as :func:`averaged_law` takes it."""
         return self._t, self._u, self._ud, self._udd, self._int, self.window, self.stretch
 
     def __call__(self, t, upto: int = 2) -> list[np.ndarray]:
         """[u, du/dt, d2u/dt2][:upto + 1] at times ``t`` (from the law's start)."""
-        t = np.atleast_1d(np.asarray(t, float)) / self.stretch
-        w = self.window
-        hi, lo = self._raw(t), self._raw(t - w)
-        out = [(hi[3] - lo[3]) / w, (hi[0] - lo[0]) / w / self.stretch,
-               (hi[1] - lo[1]) / w / self.stretch**2]
-        return out[: upto + 1]
+        t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, float)).reshape(-1))
+        out = np.empty((3, len(t)))
+        averaged_law(*self.arrays(), t, out)
+        return list(out[: upto + 1])
 
 
 def rest_to_rest_min_time(distance: float, v: float, a: float, j: float) -> float:
